@@ -1,0 +1,490 @@
+"""Concurrent-learning cooperative-transport controller: the pure-numpy core.
+
+Implements the controller of Thapa, Self, Kamalapurkar and Bai, *Cooperative
+Manipulation of an Unknown Payload with Concurrent Mass and Drag Force
+Estimation*, eqs. (11)-(25), with the corrections recorded in
+``docs/decisions.md`` (gravity in f_o, velocity on the left of (16), the sign
+of the drag term, the transposes of (17), (19), (24)).
+
+This module is the whole controller. It has no I/O and no clock of its own:
+the caller (the FMU wrapper, or the orchestrator's in-process mode) owns time
+and calls :meth:`CLController.step` once per communication step. It imports
+nothing but numpy, because it is shipped inside the FMU and runs on the FMU
+host's interpreter.
+
+Units: SI throughout (m, m/s, N, kg, s). Frame: the inertial frame, z up.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+import math
+
+import numpy as np
+
+__all__ = ["ControllerConfig", "CLController", "ConfigError", "signal_names"]
+
+
+class ConfigError(ValueError):
+    """A controller parameter is outside its valid range."""
+
+
+@dataclass
+class ControllerConfig:
+    """Every controller parameter, with the paper's values as defaults.
+
+    Per-agent quantities are sequences of length ``n_agents``.
+    """
+
+    n_agents: int
+    agent_mass: list[float] = field(default_factory=list)  # m_i, kg (eq. 8)
+    K: list[float] = field(default_factory=list)  # K_i = K I_3, N s/m (eq. 12)
+    C_hat0: list[list[float]] = field(default_factory=list)  # theta_i(0), kg/m
+    theta_c_hat0: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])  # [F_d^x, F_d^y, F_d^z, M_c](0)
+    mu_agent: float = 1e-6  # mu_i (eq. 14)
+    mu_payload: float = 1e-6  # mu_c (eq. 22)
+    k_agent: float = 0.0033  # k_i (eqs. 19, 20)
+    k_payload: float = 0.0033  # k_c (eqs. 24, 25)
+    alpha_agent: float = 1.0  # alpha_i (eq. 20)
+    alpha_payload: float = 1.0  # alpha_c (eq. 25)
+    beta_agent: float = 1.0  # beta_i (eq. 20)
+    beta_payload: float = 1.0  # beta_c (eq. 25)
+    gamma0_agent: float = 1000.0  # Gamma_i(0) = gamma0 I
+    gamma0_payload: float = 1000.0  # Gamma_c(0) = gamma0 I
+    gamma_max: float = 1e8  # overflow guard on every eigenvalue of Gamma
+    tau: float = 0.1  # integration window of (16), (23), s
+    stack_size: int = 10  # M, points per history stack
+    dwell_time: float = 0.05  # minimum time between two stack changes once full, s
+    t_collect: float = 1.0  # CL terms off before this time, s
+    g: float = 9.81  # m/s^2
+    dimension: int = 3  # 3: R^3; 2: the horizontal x-y plane
+    cl_enabled: bool = True  # False: the plain gradient law (k = 0 in effect)
+    quadrature: str = "trapezoid"  # sampled signals in the window integrals: "trapezoid" | "rectangle"
+
+    def __post_init__(self) -> None:
+        n = self.n_agents
+        if not self.agent_mass:
+            self.agent_mass = [0.75] * n
+        if not self.K:
+            self.K = [150.0] * n
+        if not self.C_hat0:
+            self.C_hat0 = [[0.0, 0.0, 0.0] for _ in range(n)]
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first parameter out of range."""
+        if int(self.n_agents) != self.n_agents or self.n_agents < 1:
+            raise ConfigError(f"n_agents: must be an integer >= 1, got {self.n_agents!r}")
+        n = self.n_agents
+        for name in ("agent_mass", "K"):
+            vals = getattr(self, name)
+            if len(vals) != n:
+                raise ConfigError(f"{name}: needs {n} entries, got {len(vals)}")
+        if len(self.C_hat0) != n or any(len(c) != 3 for c in self.C_hat0):
+            raise ConfigError(f"C_hat0: needs {n} entries of 3 values")
+        if len(self.theta_c_hat0) != 4:
+            raise ConfigError("theta_c_hat0: needs 4 values [F_d^x, F_d^y, F_d^z, M_c]")
+        for i, m in enumerate(self.agent_mass):
+            _check(f"agent[{i + 1}].m", m, positive=True)
+        for i, k in enumerate(self.K):
+            _check(f"agent[{i + 1}].K", k, positive=True)
+        for i, c in enumerate(self.C_hat0):
+            for j, v in enumerate(c):
+                _check(f"agent[{i + 1}].C_hat0.{'xyz'[j]}", v)
+        for j, v in enumerate(self.theta_c_hat0):
+            _check(f"theta_c_hat0[{j}]", v)
+        for name in ("mu_agent", "mu_payload", "alpha_agent", "alpha_payload", "beta_agent",
+                     "beta_payload", "gamma0_agent", "gamma0_payload", "gamma_max", "tau"):
+            _check(name, getattr(self, name), positive=True)
+        for name in ("k_agent", "k_payload", "dwell_time", "t_collect", "g"):
+            _check(name, getattr(self, name), nonnegative=True)
+        if self.gamma_max < max(self.gamma0_agent, self.gamma0_payload):
+            raise ConfigError("gamma_max: must be at least gamma0_agent and gamma0_payload")
+        if int(self.stack_size) != self.stack_size or self.stack_size < 1:
+            raise ConfigError(f"stack_size: must be an integer >= 1, got {self.stack_size!r}")
+        if self.dimension not in (2, 3):
+            raise ConfigError(f"dimension: must be 2 or 3, got {self.dimension!r}")
+        if self.quadrature not in ("trapezoid", "rectangle"):
+            raise ConfigError(f"quadrature: must be 'trapezoid' or 'rectangle', got {self.quadrature!r}")
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _check(name: str, value: float, positive: bool = False, nonnegative: bool = False) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ConfigError(f"{name}: must be a finite number, got {value!r}")
+    if positive and not value > 0:
+        raise ConfigError(f"{name}: must be > 0, got {value!r}")
+    if nonnegative and not value >= 0:
+        raise ConfigError(f"{name}: must be >= 0, got {value!r}")
+
+
+def signal_names(n_agents: int) -> tuple[list[str], list[str]]:
+    """The FMU's input and output names (DESIGN.md), in value-vector order."""
+    xyz = ("x", "y", "z")
+    inputs = [f"v_d.{c}" for c in xyz]
+    for i in range(1, n_agents + 1):
+        for q in ("pos", "vel", "f"):
+            inputs += [f"agent[{i}].{q}.{c}" for c in xyz]
+    inputs += [f"payload.vel.{c}" for c in xyz]
+    outputs: list[str] = []
+    for i in range(1, n_agents + 1):
+        for q in ("F", "C_hat", "f_d_hat"):
+            outputs += [f"agent[{i}].{q}.{c}" for c in xyz]
+    outputs += [f"payload.F_d_hat.{c}" for c in xyz]
+    outputs.append("payload.M_hat")
+    outputs += [f"agent[{i}].lambda_min" for i in range(1, n_agents + 1)]
+    outputs.append("payload.lambda_min")
+    outputs.append("cl_active")
+    return inputs, outputs
+
+
+class CLController:
+    """The CL controller for N agents, stepped at a fixed communication step.
+
+    ``step(t, h, u)`` takes the input vector ``u`` (order of
+    ``signal_names(N)[0]``: measurements at ``t``) and returns the output
+    vector (order of ``signal_names(N)[1]``): the commands to hold over
+    ``[t, t + h)`` and the estimates they were computed from, i.e. the
+    estimates at ``t``. It then advances the estimator state to ``t + h``.
+    """
+
+    def __init__(self, config: ControllerConfig):
+        config.validate()
+        self.config = config
+        self.n = config.n_agents
+        self.d = config.dimension
+        self.n_inputs = 3 + 9 * self.n + 3
+        self.n_outputs = 9 * self.n + 4 + self.n + 2
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        c, n, d = self.config, self.n, self.d
+        self.m = np.asarray(c.agent_mass, dtype=float)
+        self.K = np.asarray(c.K, dtype=float)
+        self.theta_hat = np.array(c.C_hat0, dtype=float)[:, :d].copy()  # (N, d) drag estimates
+        tc0 = np.asarray(c.theta_c_hat0, dtype=float)
+        self.theta_c_hat = np.concatenate([tc0[:d], tc0[3:4]])  # (d+1,) [F_d, M_c]
+        # Gamma is kept in information form Gamma^-1: (20)/(25) are linear in it.
+        self.gamma_inv = np.full((n, d), 1.0 / c.gamma0_agent)  # diagonal for the agents
+        self.gamma_inv_c = np.eye(d + 1) / c.gamma0_payload
+        self._gic_lower = 1.0 / c.gamma0_payload  # lower bound on lambda_min(gamma_inv_c)
+        # Y_f = [I_d, g e3] (eq. 11); in the plane gravity does not act: [I_2, 0].
+        self.Y_f = np.zeros((d, d + 1))
+        self.Y_f[:, :d] = np.eye(d)
+        if d == 3:
+            self.Y_f[2, 3] = c.g
+        self.grav = np.zeros(d)
+        if d == 3:
+            self.grav[2] = c.g
+        # History stacks (eqs. 17, 18, 23). Agents: G is diagonal, stored as (N, M, d).
+        M = c.stack_size
+        self.stack_G = np.zeros((n, M, d))
+        self.stack_R = np.zeros((n, M, d))  # R = H - P = G theta  (corrected eq. 16)
+        self.stack_count = np.zeros(n, dtype=int)
+        self.stack_changed_at = np.full(n, -np.inf)
+        self.sum_GG = np.zeros((n, d))  # script-G_i (diagonal)
+        self.sum_GR = np.zeros((n, d))
+        self.lambda_min = np.zeros(n)
+        self.lambda_max = np.zeros(n)
+        self.stack_Gc = np.zeros((M, d + 1, d))  # G_{k,c} in R^{(d+1) x d}
+        self.stack_Pc = np.zeros((M, d))
+        self.stack_count_c = 0
+        self.stack_changed_at_c = -np.inf
+        self.sum_GcGc = np.zeros((d + 1, d + 1))  # script-G_c
+        self.sum_GcPc = np.zeros(d + 1)
+        self.lambda_min_c = 0.0
+        self.lambda_max_c = 0.0
+        # Window integrals: cumulative sums sampled at every step, in a ring buffer.
+        # Row layout: [CH (N d), CY (N d), v (N d), Cf_sum (d), v_c (d), t]
+        self._row_len = 3 * n * d + 2 * d + 1
+        self._ring: np.ndarray | None = None
+        self._k = 0
+        self._h: float | None = None
+        self._prev: tuple | None = None  # (F/m, f/m, Y/m, f_sum) of the previous sample
+        self._cum = np.zeros(self._row_len)
+        self.cl_active = False
+        self._out = np.zeros(self.n_outputs)
+
+    # ------------------------------------------------------------ the step
+    def step(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
+        c, n, d = self.config, self.n, self.d
+        if not h > 0 or not math.isfinite(h):
+            raise ConfigError(f"step size: must be a finite number > 0, got {h!r}")
+        u = np.asarray(u, dtype=float)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"input: non-finite value in {_first_bad(u, n)}")
+        if self._h is None:
+            self._start(h)
+        elif not math.isclose(h, self._h, rel_tol=1e-9, abs_tol=0.0):
+            raise ConfigError(f"step size: must stay {self._h!r}, got {h!r}")
+
+        v_d = u[0:d]
+        agents = u[3:3 + 9 * n].reshape(n, 3, 3)  # [pos, vel, f] x xyz
+        v = agents[:, 1, :d]
+        f = agents[:, 2, :d]
+        v_c = u[3 + 9 * n:3 + 9 * n + d]
+
+        speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+        Yv = speed[:, None] * v  # ||x_i'|| x_i'
+        xi = v - v_d  # xi_i = x_i' - v^d
+        fd_hat = (self.Y_f @ self.theta_c_hat) / n  # (11)
+        F = -self.K[:, None] * xi + fd_hat + self.m[:, None] * self.grav + self.theta_hat * Yv  # (12)
+
+        self._write_outputs(F, fd_hat)
+        self._record(t, h, F, f, Yv, v, v_c)
+        self.cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
+        self._update_estimates(h, v, speed, xi)
+        self._k += 1
+        return self._out
+
+    def _start(self, h: float) -> None:
+        c = self.config
+        n_win = int(round(c.tau / h))
+        if n_win < 1 or not math.isclose(n_win * h, c.tau, rel_tol=1e-6):
+            raise ConfigError(f"tau: must be a whole multiple of the step {h!r}, got {c.tau!r}")
+        if c.dwell_time > 0 and c.dwell_time < h * (1 - 1e-9):
+            raise ConfigError(f"dwell_time: must be 0 or at least one step ({h!r}), got {c.dwell_time!r}")
+        self._h = h
+        self._n_win = n_win
+        self._ring = np.zeros((n_win + 1, self._row_len))
+
+    def _write_outputs(self, F: np.ndarray, fd_hat: np.ndarray) -> None:
+        n, d = self.n, self.d
+        out = self._out
+        agent = out[:9 * n].reshape(n, 3, 3)
+        agent[:, 0, :d] = F
+        agent[:, 1, :d] = self.theta_hat
+        agent[:, 2, :d] = fd_hat
+        base = 9 * n
+        out[base:base + d] = self.theta_c_hat[:d]
+        out[base + 3] = self.theta_c_hat[d]
+        out[base + 4:base + 4 + n] = self.lambda_min
+        out[base + 4 + n] = self.lambda_min_c
+        out[base + 5 + n] = 1.0 if self.cl_active else 0.0
+
+    # ------------------------------------------------- integrals and stacks
+    def _record(self, t, h, F, f, Yv, v, v_c) -> None:
+        """Advance the cumulative integrals to the sample at t and push a ring row."""
+        c, n, d = self.config, self.n, self.d
+        nd = n * d
+        m = self.m[:, None]
+        Fm, fm, Ym, fsum = F / m, f / m, Yv / m, f.sum(axis=0)
+        cum = self._cum
+        if self._prev is not None:
+            pFm, pfm, pYm, pfsum = self._prev
+            hp = self._h
+            # f_o = (F_i - f_i)/m_i - g e3 (eq. 13, corrected): F is held over each step,
+            # so its integral is exact as a rectangle sum; f and ||x'||x' are sampled.
+            if c.quadrature == "trapezoid":
+                f_int = 0.5 * hp * (pfm + fm)
+                Y_int = 0.5 * hp * (pYm + Ym)
+                fs_int = 0.5 * hp * (pfsum + fsum)
+            else:
+                f_int, Y_int, fs_int = hp * pfm, hp * pYm, hp * pfsum
+            cum[0:nd] += (hp * (pFm - self.grav) - f_int).ravel()
+            cum[nd:2 * nd] += Y_int.ravel()
+            cum[3 * nd:3 * nd + d] += fs_int
+        cum[2 * nd:3 * nd] = v.ravel()
+        cum[3 * nd + d:3 * nd + 2 * d] = v_c
+        cum[-1] = t
+        self._prev = (Fm, fm, Ym, fsum)
+        ring = self._ring
+        slot = self._k % ring.shape[0]
+        ring[slot] = cum
+        if self._k >= self._n_win:
+            old = ring[(self._k - self._n_win) % ring.shape[0]]
+            self._candidate(t, cum - old)
+
+    def _candidate(self, t: float, w: np.ndarray) -> None:
+        """Offer the window [t - tau, t] to every history stack (singular-value maximisation)."""
+        c, n, d = self.config, self.n, self.d
+        nd = n * d
+        tau_w = w[-1]  # exact window length
+        H = w[0:nd].reshape(n, d)  # integral of f_o  (16)
+        G = w[nd:2 * nd].reshape(n, d)  # integral of Y_i (diagonal)  (16)
+        P = w[2 * nd:3 * nd].reshape(n, d)  # x_i'(t) - x_i'(t - tau)    (16, corrected)
+        R = H - P  # = G theta_i
+        Pc = w[3 * nd:3 * nd + d]  # integral of sum f_i  (23)
+        dvc = w[3 * nd + d:3 * nd + 2 * d]
+        Gc = np.zeros((d + 1, d))  # G_{k,c}: transpose of the integral of Y_c (21, 23)
+        Gc[:d, :d] = tau_w * np.eye(d)
+        Gc[d, :] = dvc + tau_w * self.grav
+        M = c.stack_size
+
+        # Agents: G diagonal, so script-G_i is diagonal and lambda_min is its smallest entry.
+        for i in range(n):
+            if self.stack_count[i] < M:
+                s = self.stack_count[i]
+                self.stack_count[i] += 1
+            elif t - self.stack_changed_at[i] >= c.dwell_time - 1e-9 * self._h:
+                trial = self.sum_GG[i][None, :] - self.stack_G[i] ** 2 + G[i] ** 2  # (M, d)
+                lam = trial.min(axis=1)
+                s = int(np.argmax(lam))
+                if not lam[s] > self.lambda_min[i]:
+                    continue
+            else:
+                continue
+            self.stack_G[i, s] = G[i]
+            self.stack_R[i, s] = R[i]
+            self.stack_changed_at[i] = t
+            self.sum_GG[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_G[i])
+            self.sum_GR[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_R[i])
+            self.lambda_min[i] = self.sum_GG[i].min()
+            self.lambda_max[i] = self.sum_GG[i].max()
+
+        # Payload: script-G_c = sum G G^T is (d+1) x (d+1).
+        if self.stack_count_c < M:
+            s = self.stack_count_c
+            self.stack_count_c += 1
+        elif t - self.stack_changed_at_c >= c.dwell_time - 1e-9 * self._h:
+            GG = Gc @ Gc.T
+            old = np.einsum("kab,kcb->kac", self.stack_Gc, self.stack_Gc)
+            trial = self.sum_GcGc[None] - old + GG[None]
+            lam = np.linalg.eigvalsh(trial)[:, 0]
+            s = int(np.argmax(lam))
+            if not lam[s] > self.lambda_min_c:
+                return
+        else:
+            return
+        self.stack_Gc[s] = Gc
+        self.stack_Pc[s] = Pc
+        self.stack_changed_at_c = t
+        self.sum_GcGc = np.einsum("kab,kcb->ac", self.stack_Gc, self.stack_Gc)
+        self.sum_GcPc = np.einsum("kab,kb->a", self.stack_Gc, self.stack_Pc)
+        ev = np.linalg.eigvalsh(self.sum_GcGc)
+        self.lambda_min_c = max(float(ev[0]), 0.0)
+        self.lambda_max_c = float(ev[-1])
+
+    # ---------------------------------------------------- estimator update
+    def _update_estimates(self, h: float, v, speed, xi) -> None:
+        """Integrate (14), (19), (20) and (22), (24), (25) over [t, t + h]."""
+        c, n, d = self.config, self.n, self.d
+        floor = 1.0 / c.gamma_max
+        active = self.cl_active
+
+        # Agents. d(Gamma^-1)/dt = -beta Gamma^-1 + k script-G / (1 + alpha ||script-G||)  (20),
+        # integrated exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max.
+        e = math.exp(-c.beta_agent * h)
+        gi = self.gamma_inv * e
+        if active:
+            rate = (c.k_agent / (1.0 + c.alpha_agent * self.lambda_max))[:, None] * self.sum_GG
+            gi += ((1.0 - e) / c.beta_agent) * rate
+        np.maximum(gi, floor, out=gi)
+        self.gamma_inv = gi
+        Phi = speed[:, None] * xi * v  # (15), with xi_i (not xi_1) in the first entry
+        # (14) + (19), linearly implicit in theta_hat so the stiff CL term cannot overshoot:
+        # Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
+        if active:
+            kh = c.k_agent * h
+            self.theta_hat = (gi * self.theta_hat - h * c.mu_agent * Phi + kh * self.sum_GR) / (gi + kh * self.sum_GG)
+        else:
+            self.theta_hat = self.theta_hat - h * c.mu_agent * Phi / gi
+
+        # Payload, the same in matrix form: (22), (24), (25).
+        e = math.exp(-c.beta_payload * h)
+        gic = self.gamma_inv_c * e
+        lower = self._gic_lower * e
+        if active:
+            scale = ((1.0 - e) / c.beta_payload) * c.k_payload / (1.0 + c.alpha_payload * self.lambda_max_c)
+            gic += scale * self.sum_GcGc
+            lower += scale * self.lambda_min_c
+        if lower < floor:  # the bound is loose: look at the real spectrum, clip it if needed
+            w, V = np.linalg.eigh(gic)
+            if w[0] < floor:
+                w = np.maximum(w, floor)
+                gic = (V * w) @ V.T
+            lower = float(w[0])
+        self.gamma_inv_c = gic
+        self._gic_lower = lower
+        Phi_c = self.Y_f.T @ xi.sum(axis=0) / n  # (22): (1/N) Y_f^T sum xi_i
+        rhs = gic @ self.theta_c_hat - h * c.mu_payload * Phi_c
+        A = gic
+        if active:
+            kh = c.k_payload * h
+            rhs = rhs + kh * self.sum_GcPc
+            A = gic + kh * self.sum_GcGc
+        self.theta_c_hat = np.linalg.solve(A, rhs)
+
+    # ----------------------------------------------------------- accessors
+    @property
+    def gamma_agents(self) -> np.ndarray:
+        """Diagonals of Gamma_i, (N, d)."""
+        return 1.0 / self.gamma_inv
+
+    @property
+    def gamma_payload(self) -> np.ndarray:
+        return np.linalg.inv(self.gamma_inv_c)
+
+
+def _first_bad(u: np.ndarray, n: int) -> str:
+    names = signal_names(n)[0]
+    bad = np.flatnonzero(~np.isfinite(u))
+    return names[int(bad[0])] if bad.size else "?"
+
+
+# ---------------------------------------------------------------- parameters
+# The FMU's parameters: (name, type, unit, description). Real unless noted.
+# Per-agent entries use i = 1..N. One table serves the FMU, the orchestrator
+# and the documentation, so the three cannot drift apart.
+_GLOBAL_PARAMETERS = [
+    ("g", "Real", "m/s2", "gravitational acceleration g (eqs. 7, 8, 11, 21)", "g"),
+    ("dimension", "Integer", "", "3: motion in R^3; 2: the horizontal x-y plane (z ignored)", "dimension"),
+    ("cl_enabled", "Boolean", "", "concurrent-learning terms on after t_collect (false: plain gradient law)", "cl_enabled"),
+    ("quadrature", "Integer", "", "window integrals of sampled signals: 0 trapezoid, 1 rectangle (left)", "quadrature"),
+    ("mu_agent", "Real", "", "mu_i, gain of the stabilising drag update (eq. 14)", "mu_agent"),
+    ("mu_payload", "Real", "", "mu_c, gain of the stabilising payload update (eq. 22)", "mu_payload"),
+    ("k_agent", "Real", "", "k_i, concurrent-learning gain of the drag estimators (eqs. 19, 20)", "k_agent"),
+    ("k_payload", "Real", "", "k_c, concurrent-learning gain of the payload estimator (eqs. 24, 25)", "k_payload"),
+    ("alpha_agent", "Real", "", "alpha_i, normalisation in the least-squares gain law (eq. 20)", "alpha_agent"),
+    ("alpha_payload", "Real", "", "alpha_c, normalisation in the least-squares gain law (eq. 25)", "alpha_payload"),
+    ("beta_agent", "Real", "1/s", "beta_i, forgetting rate of the least-squares gain (eq. 20)", "beta_agent"),
+    ("beta_payload", "Real", "1/s", "beta_c, forgetting rate of the least-squares gain (eq. 25)", "beta_payload"),
+    ("gamma0_agent", "Real", "", "Gamma_i(0) = gamma0_agent I", "gamma0_agent"),
+    ("gamma0_payload", "Real", "", "Gamma_c(0) = gamma0_payload I", "gamma0_payload"),
+    ("gamma_max", "Real", "", "upper bound on every eigenvalue of Gamma_i, Gamma_c (overflow guard)", "gamma_max"),
+    ("tau", "Real", "s", "integration window tau of (16), (23); a whole multiple of the step", "tau"),
+    ("stack_size", "Integer", "", "M, number of points in every history stack", "stack_size"),
+    ("dwell_time", "Real", "s", "minimum time between two changes of a full history stack", "dwell_time"),
+    ("t_collect", "Real", "s", "data-collection time: concurrent-learning terms off before it", "t_collect"),
+    ("payload.F_d_hat0.x", "Real", "N", "initial estimate of the payload disturbance F_d, x", ("theta_c_hat0", 0)),
+    ("payload.F_d_hat0.y", "Real", "N", "initial estimate of the payload disturbance F_d, y", ("theta_c_hat0", 1)),
+    ("payload.F_d_hat0.z", "Real", "N", "initial estimate of the payload disturbance F_d, z", ("theta_c_hat0", 2)),
+    ("payload.M_hat0", "Real", "kg", "initial estimate of the payload mass M_c", ("theta_c_hat0", 3)),
+]
+
+
+def parameter_table(n_agents: int) -> list[tuple[str, str, str, str, object]]:
+    """Every FMU parameter as (name, type, unit, description, config path)."""
+    table = list(_GLOBAL_PARAMETERS)
+    for i in range(1, n_agents + 1):
+        table.append((f"agent[{i}].m", "Real", "kg", f"mass m_{i} of agent {i} (eq. 8)", ("agent_mass", i - 1)))
+        table.append((f"agent[{i}].K", "Real", "N.s/m", f"velocity feedback gain, K_{i} = K I_3 (eq. 12)", ("K", i - 1)))
+        for j, c in enumerate("xyz"):
+            table.append((f"agent[{i}].C_hat0.{c}", "Real", "kg/m",
+                          f"initial drag-coefficient estimate of agent {i}, {c}", ("C_hat0", i - 1, j)))
+    return table
+
+
+def get_parameter(config: ControllerConfig, path) -> float | int | bool:
+    if isinstance(path, str):
+        value = getattr(config, path)
+        if path == "quadrature":
+            return 0 if value == "trapezoid" else 1
+        return value
+    value = getattr(config, path[0])
+    for idx in path[1:]:
+        value = value[idx]
+    return value
+
+
+def set_parameter(config: ControllerConfig, path, value) -> None:
+    if isinstance(path, str):
+        if path == "quadrature":
+            value = {0: "trapezoid", 1: "rectangle"}.get(int(value), value)
+        setattr(config, path, value)
+        return
+    target = getattr(config, path[0])
+    for idx in path[1:-1]:
+        target = target[idx]
+    target[path[-1]] = value

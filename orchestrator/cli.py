@@ -1,0 +1,127 @@
+"""The `coopcl` command line: run, build-fmu, plot, list, validate.
+
+A user's mistake (bad scenario, missing file) is one line on stderr and exit
+code 2; a run that diverges exits 3 and keeps its log; an interrupted run exits
+130. Tracebacks are for our bugs only.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .scenario import ScenarioError, builtin_names, load_scenario
+
+EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 2, 3, 130
+
+
+def _cmd_run(args) -> int:
+    scn = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / scn["name"]
+    from .master import run_scenario
+
+    progress = sys.stderr.isatty() and not args.quiet
+    res = run_scenario(scn, out, controller=args.controller, log_every_step=args.log_every_step,
+                       progress=progress, fmu_path=Path(args.fmu) if args.fmu else None)
+    if args.plot:
+        from .plots import plot_run
+
+        plot_run(out)
+    s = res.summary
+    if res.status == "completed":
+        if not args.quiet:
+            print(f"{scn['name']}: completed {s['t_final']:g} s in {s['wall_time_s']:.2f} s wall "
+                  f"({s['real_time_factor']:.1f}x real time) -> {out}")
+            print(_headline(s))
+        return 0
+    print(f"coopcl: {scn['name']}: {res.status}: {res.message}; log up to t = {s.get('t_final', 0):g} s kept in {out}",
+          file=sys.stderr)
+    return EXIT_DIVERGED if res.status == "diverged" else EXIT_INTERRUPTED
+
+
+def _headline(s: dict) -> str:
+    vel = max(v["final"] for v in s["velocity_error"].values())
+    M = s["payload"]["M"]
+    drag = max(abs(d["rel_error"]) for d in s["drag"].values() if d["rel_error"] is not None)
+    f = max(v["final_vs_setpoint"] for v in s["contact_force_error"].values())
+    return (f"  final: max |v - v_d| = {vel:.2e} m/s, M_hat = {M['final']:.5f} kg ({100 * M['rel_error']:+.3f} %), "
+            f"max |C_hat - C|/C = {100 * drag:.3f} %, max |f - f_d_hat| = {f:.2e} N")
+
+
+def _cmd_build(args) -> int:
+    from controller_fmu.build import build_fmu
+
+    if args.agents < 1:
+        raise ScenarioError(f"--agents: must be >= 1, got {args.agents}")
+    path = build_fmu(args.agents, args.out)
+    print(path)
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    from .plots import plot_run
+
+    run = Path(args.run_dir)
+    if not (run / "log.csv").is_file():
+        raise ScenarioError(f"{run}: no log.csv in this folder (is it a run folder?)")
+    for p in plot_run(run):
+        print(p)
+    return 0
+
+
+def _cmd_list(args) -> int:
+    for name in builtin_names():
+        scn = load_scenario(name)
+        print(f"{name:24s} {scn['description']}")
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    scn = load_scenario(args.scenario)
+    print(f"{args.scenario}: ok ({scn['name']}, {len(scn['agents'])} agents, {scn['duration']:g} s)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="coopcl", description="Cooperative payload transport with a "
+                                "concurrent-learning controller FMU and a PyBullet plant.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a scenario (built-in name or TOML path)")
+    r.add_argument("scenario")
+    r.add_argument("--out", help="run folder (default: runs/NAME)")
+    r.add_argument("--controller", choices=("fmu", "inprocess"), default=None,
+                   help="run the controller through its FMU (default) or in-process")
+    r.add_argument("--fmu", help="use this controller FMU instead of the cached build")
+    r.add_argument("--log-every-step", action="store_true", help="log every communication step")
+    r.add_argument("--plot", action="store_true", help="write the figures into the run folder")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(fn=_cmd_run)
+    b = sub.add_parser("build-fmu", help="build the controller FMU for N agents")
+    b.add_argument("--agents", type=int, required=True)
+    b.add_argument("--out", default=".")
+    b.set_defaults(fn=_cmd_build)
+    pl = sub.add_parser("plot", help="write the figures of a run folder")
+    pl.add_argument("run_dir")
+    pl.set_defaults(fn=_cmd_plot)
+    ls = sub.add_parser("list", help="list the built-in scenarios")
+    ls.set_defaults(fn=_cmd_list)
+    v = sub.add_parser("validate", help="check a scenario file without running it")
+    v.add_argument("scenario")
+    v.set_defaults(fn=_cmd_validate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except ScenarioError as exc:
+        print(f"coopcl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("coopcl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

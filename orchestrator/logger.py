@@ -1,0 +1,49 @@
+"""The run log: one wide CSV, `time` first, one header row, full float precision.
+
+Rows are buffered and written in blocks to ``log.csv.part``; ``close`` renames it
+to ``log.csv``. A run that stops early (divergence, Ctrl-C) still closes the log,
+so ``log.csv`` always ends on a whole row. Floats are written with ``repr``
+(the shortest string that reads back to the same double), so a log replays
+bit for bit and the same run gives the same bytes.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CsvLog"]
+
+
+class CsvLog:
+    def __init__(self, path: str | Path, columns: list[str], block_rows: int = 512):
+        self.path = Path(path)
+        self.columns = list(columns)
+        self._part = self.path.with_name(self.path.name + ".part")
+        self._fh = open(self._part, "w", newline="")
+        self._fh.write(",".join(self.columns) + "\n")
+        self._block = np.zeros((block_rows, len(columns)))
+        self._n = 0
+        self.rows = 0
+
+    def append(self, row: np.ndarray) -> None:
+        self._block[self._n] = row
+        self._n += 1
+        if self._n == len(self._block):
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._n:
+            lines = [",".join(map(repr, r)) for r in self._block[:self._n].tolist()]
+            self._fh.write("\n".join(lines) + "\n")
+            self.rows += self._n
+            self._n = 0
+
+    def close(self) -> None:
+        if self._fh is None:
+            return
+        self._flush()
+        self._fh.close()
+        self._fh = None
+        os.replace(self._part, self.path)

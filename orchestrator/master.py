@@ -1,0 +1,244 @@
+"""The co-simulation master: fixed-step exchange between the plant and the controller.
+
+Timing (DESIGN.md): t_k = t0 + k h from the integer k. At t_k the master reads
+the plant's measurements, hands them to the controller, calls its step over
+[t_k, t_k + h), reads the commands, holds them on the plant while PyBullet
+takes ``physics_substeps`` steps. The CSV row stamped t_k holds the
+measurements at t_k and the controller outputs of that step: the commands
+applied over [t_k, t_k + h) and the estimates at t_k they were computed from.
+The last row, t = duration, has outputs that are never applied.
+
+The master owns time; the plant and controller never advance a clock of their own.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller_fmu.core import ControllerConfig, signal_names
+from plant.world import PlantConfig, PointMassPlant
+
+from .controllers import ControllerError, FmuController, InProcessController, sha256_file
+from .logger import CsvLog
+from .profiles import make_profile
+from .scenario import dumps_toml
+from .summary import summarise
+
+__all__ = ["RunResult", "run_scenario", "controller_config", "plant_config", "log_columns"]
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    status: str  # "completed" | "diverged" | "interrupted"
+    summary: dict = field(default_factory=dict)
+    message: str = ""
+
+
+def controller_config(scn: dict) -> ControllerConfig:
+    """The controller's parameters for a resolved scenario (it never sees the truth)."""
+    c = scn["controller"]
+    n = len(scn["agents"])
+    masses = c["agent_mass"] if c["agent_mass"] is not None else [a["mass"] for a in scn["agents"]]
+    K = c["K"] if isinstance(c["K"], list) else [c["K"]] * n
+    C0 = c["C_hat0"] if isinstance(c["C_hat0"][0], list) else [list(c["C_hat0"]) for _ in range(n)]
+    cfg = ControllerConfig(
+        n_agents=n, agent_mass=list(masses), K=list(K), C_hat0=[list(x) for x in C0],
+        theta_c_hat0=[*c["F_d_hat0"], c["M_hat0"]], g=scn["gravity"], dimension=scn["dimension"],
+    )
+    for key in ("mu_agent", "mu_payload", "k_agent", "k_payload", "alpha_agent", "alpha_payload", "beta_agent",
+                "beta_payload", "gamma0_agent", "gamma0_payload", "gamma_max", "tau", "stack_size", "dwell_time",
+                "t_collect", "cl_enabled", "quadrature"):
+        setattr(cfg, key, c[key])
+    cfg.validate()
+    return cfg
+
+
+def plant_config(scn: dict) -> PlantConfig:
+    return PlantConfig(
+        agent_mass=np.array([a["mass"] for a in scn["agents"]]),
+        attach=np.array([a["attach"] for a in scn["agents"]]),
+        drag=np.array([a["drag"] for a in scn["agents"]]),
+        payload_mass=scn["payload"]["mass"],
+        disturbance=np.array(scn["payload"]["disturbance"]),
+        payload_position=np.array(scn["payload"]["position"]),
+        contact_model=scn["contact"]["model"],
+        stiffness=scn["contact"]["stiffness"],
+        gravity=scn["gravity"],
+        dimension=scn["dimension"],
+        dt=scn["step"],
+        substeps=scn["physics_substeps"],
+        preload=scn["plant"]["preload"],
+    )
+
+
+def log_columns(n: int) -> list[str]:
+    ins, outs = signal_names(n)
+    truth = [f"payload.pos.{c}" for c in "xyz"]
+    for i in range(1, n + 1):
+        truth += [f"agent[{i}].z.{c}" for c in "xyz"]
+    return ["time", *ins, *outs, *truth]
+
+
+class _Stop(Exception):
+    pass
+
+
+def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = None, fmu_path: Path | None = None,
+                 log_every_step: bool = False, progress: bool = False) -> RunResult:
+    """Run a resolved scenario and write its run folder. Never raises for a diverging run."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("summary.json", "log.csv", "fmu.json"):
+        (out_dir / stale).unlink(missing_ok=True)  # an old complete-looking run must not survive a new one
+    mode = controller or scn["controller"]["mode"]
+    n = len(scn["agents"])
+    h = scn["step"]
+    steps = int(round(scn["duration"] / h))
+    log_every = 1 if log_every_step else int(round(scn["log_interval"] / h))
+    cfg = controller_config(scn)
+    _write_text(out_dir / "scenario.toml", dumps_toml(scn))
+
+    if mode == "fmu":
+        from controller_fmu.build import cached_fmu
+
+        fmu_path = Path(fmu_path) if fmu_path else cached_fmu(n)
+        ctrl = FmuController(fmu_path, cfg)
+        _write_text(out_dir / "fmu.json", json.dumps({
+            "fmu": str(fmu_path.resolve()), "sha256": sha256_file(fmu_path), "parameters": ctrl.parameters,
+        }, indent=2) + "\n")
+    else:
+        ctrl = InProcessController(cfg)
+    plant = PointMassPlant(plant_config(scn))
+    vd_of = make_profile(scn["desired_velocity"])
+
+    n_in = 3 + 9 * n
+    u = np.zeros(n_in + 3)
+    columns = log_columns(n)
+    row = np.zeros(len(columns))
+    log = CsvLog(out_dir / "log.csv", columns)
+    n_out = len(signal_names(n)[1])
+    o_out = 1 + len(u)
+    o_truth = o_out + n_out
+    status, message = "completed", ""
+    t_stop = None
+    bar = _progress(steps, scn["name"]) if progress else None
+    interrupted = {"sig": None}
+
+    def on_signal(signum, frame):
+        interrupted["sig"] = signum
+
+    old_handlers = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old_handlers[sig] = signal.signal(sig, on_signal)
+        except ValueError:  # not the main thread
+            pass
+    wall0 = time.perf_counter()
+    k = 0
+    try:
+        for k in range(steps + 1):
+            t = k * h  # t0 = 0
+            if interrupted["sig"] is not None:
+                status, t_stop = "interrupted", t
+                message = f"interrupted by signal {signal.Signals(interrupted['sig']).name} at t = {t:.6g} s"
+                break
+            u[0:3] = vd_of(t)
+            a = u[3:n_in].reshape(n, 3, 3)
+            a[:, 0] = plant.pos[:n]
+            a[:, 1] = plant.vel[:n]
+            a[:, 2] = plant.contact_forces()
+            u[n_in:] = plant.vel[n]
+            if not np.all(np.isfinite(u)):
+                status, t_stop, message = "diverged", t, f"plant state became non-finite at t = {t:.6g} s"
+                break
+            try:
+                y = ctrl.step(t, h, u)
+            except ControllerError as exc:
+                status, t_stop, message = "diverged", t, f"controller failed: {exc}"
+                break
+            if k % log_every == 0:
+                row[0] = t
+                row[1:o_out] = u
+                row[o_out:o_truth] = y
+                row[o_truth:o_truth + 3] = plant.pos[n]
+                row[o_truth + 3:] = plant.deflections().ravel()
+                log.append(row)
+            if not np.all(np.isfinite(y)):
+                status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
+                break
+            if k < steps:
+                plant.advance(y[:9 * n].reshape(n, 3, 3)[:, 0])
+            if bar is not None and k % 1000 == 0:
+                bar.update(min(1000, steps - bar.n))
+    finally:
+        wall = time.perf_counter() - wall0
+        for sig, hnd in old_handlers.items():
+            signal.signal(sig, hnd)
+        if bar is not None:
+            bar.close()
+        log.close()
+        ctrl.close()
+        plant.close()
+
+    summary = summarise(scn, log.path, cfg)
+    summary.update({
+        "status": status,
+        "message": message,
+        "stopped_at": t_stop,
+        "controller": mode,
+        "steps": k if status != "completed" else steps,
+        "wall_time_s": wall,
+        "real_time_factor": (k * h) / wall if wall > 0 else None,
+        "versions": _versions(),
+    })
+    _write_text(out_dir / "summary.json", json.dumps(_clean(summary), indent=2) + "\n")
+    return RunResult(out_dir=out_dir, status=status, summary=summary, message=message)
+
+
+def _progress(total: int, name: str):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=name, unit="step", leave=False, file=sys.stderr)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _clean(obj):
+    """JSON has no NaN or infinity: write them as null."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for mod in ("numpy", "pybullet", "fmpy", "pythonfmu", "coopcl"):
+        try:
+            from importlib.metadata import version
+
+            out[mod] = version(mod)
+        except Exception:
+            out[mod] = None
+    return out

@@ -1,0 +1,94 @@
+"""Figures of a run folder, mirroring the paper's Figs. 2-5 (and 6-8 for example 2).
+
+Reads only ``log.csv`` and ``scenario.toml``; writes PNGs into the run folder.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_run"]
+
+
+def plot_run(run_dir: str | Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from .scenario import load_scenario
+    from .summary import truth_vectors
+
+    run = Path(run_dir)
+    scn = load_scenario(run / "scenario.toml")
+    df = pd.read_csv(run / "log.csv")
+    t = df["time"].to_numpy()
+    tv = truth_vectors(scn)
+    name = scn["name"]
+    dims = 2 if scn["dimension"] == 2 else 3
+    ax_names = "xyz"[:dims]
+    on = df.index[df["cl_active"] > 0.5]
+    t_on = float(t[on[0]]) if len(on) else None
+    paths = []
+
+    def finish(fig, axes, fname, title):
+        for a in np.atleast_1d(axes):
+            if t_on is not None:
+                a.axvline(t_on, color="0.5", ls=":", lw=1, label="CL on")
+            a.grid(True, alpha=0.3)
+            a.legend(loc="best", fontsize=8)
+        np.atleast_1d(axes)[-1].set_xlabel("time t [s]")
+        fig.suptitle(f"{title}\n{name}", fontsize=10)
+        fig.tight_layout()
+        p = run / fname
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    # Fig. 2 / 6: velocities of agent 1 and the payload against v^d
+    fig, axes = plt.subplots(dims, 1, figsize=(7, 2.2 * dims), sharex=True)
+    for j, c in enumerate(ax_names):
+        a = axes[j]
+        a.plot(t, df[f"v_d.{c}"], "k--", lw=1, label="$v^d$")
+        a.plot(t, df[f"agent[1].vel.{c}"], lw=1.2, label="agent 1")
+        a.plot(t, df[f"payload.vel.{c}"], lw=1, ls="-.", label="payload")
+        a.set_ylabel(f"$\\dot x_{c}$ [m/s]")
+    finish(fig, axes, "fig2_velocity.png", "Velocities of agent 1 and the payload (paper Fig. 2/6)")
+
+    # Fig. 3: drag-coefficient estimation errors of agent 1
+    fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
+    for j, c in enumerate(ax_names):
+        axes.plot(t, tv["C"][0, j] - df[f"agent[1].C_hat.{c}"], label=f"$\\tilde C_1^{c}$")
+    axes.set_ylabel("$C_1 - \\hat C_1$ [kg/m]")
+    finish(fig, axes, "fig3_drag_error.png", "Drag-coefficient estimation errors, agent 1 (paper Fig. 3)")
+
+    # Fig. 4 / 7: payload disturbance and mass estimation errors
+    fig, axes = plt.subplots(2, 1, figsize=(7, 4.8), sharex=True)
+    for j, c in enumerate(ax_names):
+        axes[0].plot(t, tv["F_d"][j] - df[f"payload.F_d_hat.{c}"], label=f"$\\tilde F_d^{c}$")
+    axes[0].set_ylabel("$F_d - \\hat F_d$ [N]")
+    axes[1].plot(t, tv["M"] - df["payload.M_hat"], color="C3", label="$\\tilde M_c$")
+    axes[1].set_ylabel("$M_c - \\hat M_c$ [kg]")
+    finish(fig, axes, "fig4_payload_error.png", "Payload disturbance and mass estimation errors (paper Fig. 4/7)")
+
+    # Fig. 5 / 8: contact-force error of agent 1
+    fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
+    for j, c in enumerate(ax_names):
+        axes.plot(t, df[f"agent[1].f.{c}"] - df[f"agent[1].f_d_hat.{c}"], label=f"$f_1^{c} - \\hat f_1^{{d,{c}}}$")
+    axes.set_ylabel("contact-force error [N]")
+    lim = np.nanpercentile(np.abs(df[[f"agent[1].f.{c}" for c in ax_names]].to_numpy()
+                                  - df[[f"agent[1].f_d_hat.{c}" for c in ax_names]].to_numpy()), 99.5)
+    if np.isfinite(lim) and lim > 0:
+        axes.set_ylim(-1.2 * lim, 1.2 * lim)
+    finish(fig, axes, "fig5_contact_force_error.png", "Contact-force error, agent 1 (paper Fig. 5/8)")
+
+    # History stacks: lambda_min
+    fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
+    for i in range(1, tv["n"] + 1):
+        axes.semilogy(t, np.maximum(df[f"agent[{i}].lambda_min"], 1e-12), lw=1, label=f"agent {i}")
+    axes.semilogy(t, np.maximum(df["payload.lambda_min"], 1e-12), "k", lw=1.2, label="payload")
+    axes.set_ylabel("$\\lambda_{min}(\\mathscr{G})$")
+    finish(fig, axes, "fig_lambda_min.png", "Smallest eigenvalue of the history stacks")
+    return paths

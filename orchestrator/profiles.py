@@ -1,0 +1,69 @@
+"""Desired-velocity profiles v^d(t), m/s, in the inertial frame."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["make_profile", "load_table"]
+
+
+def make_profile(spec: dict):
+    """A function t -> v^d(t) (a new (3,) array) for a resolved [desired_velocity] table."""
+    kind = spec["profile"]
+    target = np.asarray(spec["target"], dtype=float)
+    if kind == "constant":
+        return lambda t: target.copy()
+    if kind == "exp_ramp":  # paper, example 1: (1 - e^(-t/T)) target
+        T = float(spec["time_constant"])
+        return lambda t: (1.0 - math.exp(-t / T)) * target
+    if kind == "paper_piecewise":  # paper, eq. (38)
+        return paper_piecewise
+    if kind == "table":
+        t_tab, v_tab = load_table(Path(spec["table"]))
+        def table(t):
+            return np.array([np.interp(t, t_tab, v_tab[:, j]) for j in range(3)])
+        return table
+    raise ValueError(f"unknown profile {kind!r}")
+
+
+def paper_piecewise(t: float) -> np.ndarray:
+    """Eq. (38)."""
+    if t <= 5.0:
+        return np.array([t, 0.4 * t, 0.0])
+    if t <= 10.0:
+        return np.array([5.0, 2.0, 0.0])
+    if t <= 15.0:
+        return np.array([-t + 15.0, -0.4 * t + 6.0, 0.0])
+    return np.zeros(3)
+
+
+def load_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a CSV of time,x,y,z (a header row optional); ValueError says what is wrong."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    rows = []
+    with open(path, newline="") as fh:
+        for lineno, row in enumerate(csv.reader(fh), start=1):
+            if not row or all(not c.strip() for c in row):
+                continue
+            try:
+                vals = [float(c) for c in row]
+            except ValueError:
+                if lineno == 1 and not rows:
+                    continue  # header
+                raise ValueError(f"{path}: row {lineno}: not numbers: {','.join(row)}") from None
+            if len(vals) != 4:
+                raise ValueError(f"{path}: row {lineno}: needs 4 columns time,x,y,z, got {len(vals)}")
+            if not all(math.isfinite(v) for v in vals):
+                raise ValueError(f"{path}: row {lineno}: non-finite value")
+            rows.append(vals)
+    if len(rows) < 2:
+        raise ValueError(f"{path}: needs at least 2 rows of time,x,y,z")
+    arr = np.array(rows)
+    if np.any(np.diff(arr[:, 0]) <= 0):
+        bad = int(np.flatnonzero(np.diff(arr[:, 0]) <= 0)[0]) + 2
+        raise ValueError(f"{path}: time must increase strictly (data row {bad})")
+    return arr[:, 0], arr[:, 1:]

@@ -1,0 +1,307 @@
+"""Scenario files: load, validate, fill in defaults, write back.
+
+A scenario is a TOML document (keys in ``docs/scenario.md`` and DESIGN.md). Every
+problem with a user's file is a :class:`ScenarioError` whose message names the
+file, the key and the reason, on one line. Nothing here runs a simulation.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ScenarioError", "load_scenario", "builtin_names", "resolve", "dumps_toml", "CONTROLLER_KEYS"]
+
+
+class ScenarioError(Exception):
+    """A scenario (or study) file is malformed: the message is one line, file: key: reason."""
+
+
+PROFILES = ("constant", "exp_ramp", "paper_piecewise", "table")
+
+# The [controller] table: key -> (kind, default). Defaults are the paper's values where
+# it gives them and the choices of docs/decisions.md where it does not.
+CONTROLLER_KEYS: dict[str, tuple[str, Any]] = {
+    "mode": ("choice:fmu,inprocess", "fmu"),
+    "K": ("posfloat_or_list", 150.0),
+    "mu_agent": ("posfloat", 1e-6),
+    "mu_payload": ("posfloat", 1e-6),
+    "k_agent": ("nonneg", 0.0033),
+    "k_payload": ("nonneg", 0.0033),
+    "alpha_agent": ("posfloat", 1.0),
+    "alpha_payload": ("posfloat", 1.0),
+    "beta_agent": ("posfloat", 1.0),
+    "beta_payload": ("posfloat", 1.0),
+    "gamma0_agent": ("posfloat", 1000.0),
+    "gamma0_payload": ("posfloat", 1000.0),
+    "gamma_max": ("posfloat", 1e8),
+    "tau": ("posfloat", 0.1),
+    "stack_size": ("posint", 10),
+    "dwell_time": ("nonneg", 0.05),
+    "t_collect": ("nonneg", 1.0),
+    "cl_enabled": ("bool", True),
+    "quadrature": ("choice:trapezoid,rectangle", "trapezoid"),
+    "C_hat0": ("vec3_or_list", [0.0, 0.0, 0.0]),
+    "F_d_hat0": ("vec3", [0.0, 0.0, 0.0]),
+    "M_hat0": ("nonneg", 0.0),
+    "agent_mass": ("posfloat_list_or_none", None),  # the masses the controller believes; default: the true ones
+}
+
+TOP_KEYS = {
+    "name": ("str", None),
+    "description": ("str", ""),
+    "duration": ("posfloat", 20.0),
+    "step": ("posfloat", 0.001),
+    "physics_substeps": ("posint", 1),
+    "log_interval": ("posfloat", 0.01),
+    "dimension": ("choice_int:2,3", 3),
+    "gravity": ("nonneg", 9.81),
+}
+PLANT_KEYS = {"vehicle": ("choice:point,quadrotor", "point"), "preload": ("bool", False)}
+PAYLOAD_KEYS = {"mass": ("posfloat", None), "disturbance": ("vec3", [0.0, 0.0, 0.0]),
+                "position": ("vec3", [0.0, 0.0, 1.0])}
+CONTACT_KEYS = {"model": ("choice:linear,quartic", "linear"), "stiffness": ("posfloat", None)}
+AGENT_KEYS = {"mass": ("posfloat", None), "attach": ("vec3", None), "drag": ("nonneg_vec3", None)}
+VD_KEYS = {"profile": ("choice:" + ",".join(PROFILES), None), "target": ("vec3", [0.0, 0.0, 0.0]),
+           "time_constant": ("posfloat", 1.0), "table": ("str", "")}
+TABLES = {"plant": PLANT_KEYS, "payload": PAYLOAD_KEYS, "contact": CONTACT_KEYS,
+          "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS}
+
+
+def builtin_names() -> list[str]:
+    folder = resources.files("orchestrator") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _builtin_path(name: str):
+    return resources.files("orchestrator") / "scenarios" / f"{name}.toml"
+
+
+def load_scenario(spec: str | Path) -> dict:
+    """Load a built-in scenario by name or a TOML file by path, validated and resolved."""
+    spec_s = str(spec)
+    path = Path(spec_s)
+    if not spec_s.endswith(".toml") and _builtin_path(spec_s).is_file():
+        label = f"<built-in {spec_s}>"
+        text = _builtin_path(spec_s).read_text()
+        base = None
+    else:
+        label = spec_s
+        if not path.exists():
+            known = ", ".join(builtin_names())
+            raise ScenarioError(f"{spec_s}: no such file, and not a built-in scenario (built-ins: {known})")
+        if path.is_dir():
+            raise ScenarioError(f"{spec_s}: is a folder, not a scenario file")
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{spec_s}: cannot be read ({exc.__class__.__name__})") from None
+        base = path.parent
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{label}: not valid TOML ({exc})") from None
+    return resolve(doc, label, base)
+
+
+def resolve(doc: dict, label: str = "<scenario>", base: Path | None = None) -> dict:
+    """Validate a scenario document and return it with every default filled in."""
+    if not isinstance(doc, dict):
+        raise ScenarioError(f"{label}: a scenario is a TOML table")
+    err = lambda key, reason: ScenarioError(f"{label}: {key}: {reason}")  # noqa: E731
+    out: dict[str, Any] = {}
+    allowed = set(TOP_KEYS) | set(TABLES) | {"agents"}
+    for key in doc:
+        if key not in allowed:
+            raise err(key, f"unknown key (known: {', '.join(sorted(allowed))})")
+    for key, spec in TOP_KEYS.items():
+        out[key] = _value(doc, key, spec, key, err)
+    for tname, keys in TABLES.items():
+        sub = doc.get(tname, {})
+        if not isinstance(sub, dict):
+            raise err(tname, "must be a table")
+        for key in sub:
+            if key not in keys:
+                raise err(f"{tname}.{key}", f"unknown key (known: {', '.join(sorted(keys))})")
+        out[tname] = {k: _value(sub, k, s, f"{tname}.{k}", err) for k, s in keys.items()}
+    agents = doc.get("agents")
+    if agents is None:
+        raise err("agents", "missing: at least one [[agents]] table is required")
+    if not isinstance(agents, list) or not all(isinstance(a, dict) for a in agents):
+        raise err("agents", "must be an array of tables ([[agents]])")
+    if len(agents) == 0:
+        raise err("agents", "needs at least one agent")
+    out["agents"] = []
+    for i, a in enumerate(agents):
+        for key in a:
+            if key not in AGENT_KEYS:
+                raise err(f"agents[{i}].{key}", f"unknown key (known: {', '.join(sorted(AGENT_KEYS))})")
+        out["agents"].append({k: _value(a, k, s, f"agents[{i}].{k}", err) for k, s in AGENT_KEYS.items()})
+    if out["name"] is None:
+        raise err("name", "missing")
+    n = len(out["agents"])
+
+    # Cross-key rules.
+    step, dur, li = out["step"], out["duration"], out["log_interval"]
+    if not _is_multiple(li, step):
+        raise err("log_interval", f"{li!r} is not a whole multiple of step {step!r}")
+    if not _is_multiple(dur, step):
+        raise err("duration", f"{dur!r} is not a whole multiple of step {step!r}")
+    if li > dur:
+        raise err("log_interval", f"{li!r} is longer than the duration {dur!r}")
+    ctrl = out["controller"]
+    if not _is_multiple(ctrl["tau"], step):
+        raise err("controller.tau", f"{ctrl['tau']!r} is not a whole multiple of step {step!r}")
+    if ctrl["dwell_time"] and ctrl["dwell_time"] < step:
+        raise err("controller.dwell_time", f"{ctrl['dwell_time']!r} is shorter than one step {step!r}")
+    if ctrl["gamma_max"] < max(ctrl["gamma0_agent"], ctrl["gamma0_payload"]):
+        raise err("controller.gamma_max", "must be at least gamma0_agent and gamma0_payload")
+    for key in ("K", "agent_mass"):
+        val = ctrl[key]
+        if isinstance(val, list) and len(val) != n:
+            raise err(f"controller.{key}", f"needs one value per agent ({n}), got {len(val)}")
+    c0 = ctrl["C_hat0"]
+    if isinstance(c0[0], list) and len(c0) != n:
+        raise err("controller.C_hat0", f"needs one [x, y, z] per agent ({n}), got {len(c0)}")
+    if out["plant"]["vehicle"] != "point":
+        raise err("plant.vehicle", f"{out['plant']['vehicle']!r} is not available yet; use \"point\"")
+    vd = out["desired_velocity"]
+    if vd["profile"] == "table":
+        if not vd["table"]:
+            raise err("desired_velocity.table", "required with profile = \"table\" (a CSV of time,x,y,z)")
+        tpath = Path(vd["table"])
+        if not tpath.is_absolute() and base is not None:
+            tpath = base / tpath
+        vd["table"] = str(tpath)
+        from .profiles import load_table  # validates the file now, not mid-run
+
+        try:
+            load_table(tpath)
+        except ValueError as exc:
+            raise err("desired_velocity.table", str(exc)) from None
+    return out
+
+
+def _is_multiple(value: float, step: float) -> bool:
+    r = value / step
+    return abs(r - round(r)) <= 1e-9 * max(1.0, abs(r)) and round(r) >= 1
+
+
+def _value(table: dict, key: str, spec: tuple[str, Any], path: str, err):
+    kind, default = spec
+    if key not in table:
+        if default is None and not kind.endswith("_or_none"):
+            raise err(path, "missing (required)")
+        return copy.deepcopy(default)
+    v = table[key]
+    if kind == "str":
+        if not isinstance(v, str):
+            raise err(path, f"must be a string, got {_tn(v)}")
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise err(path, f"must be true or false, got {_tn(v)}")
+        return v
+    if kind.startswith("choice_int:"):
+        opts = [int(o) for o in kind.split(":", 1)[1].split(",")]
+        if isinstance(v, bool) or not isinstance(v, int) or v not in opts:
+            raise err(path, f"must be one of {opts}, got {v!r}")
+        return v
+    if kind.startswith("choice:"):
+        opts = kind.split(":", 1)[1].split(",")
+        if not isinstance(v, str) or v not in opts:
+            raise err(path, f"must be one of {', '.join(repr(o) for o in opts)}, got {v!r}")
+        return v
+    if kind == "posint":
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise err(path, f"must be an integer >= 1, got {v!r}")
+        return v
+    if kind in ("posfloat", "nonneg"):
+        return _num(v, path, err, positive=kind == "posfloat")
+    if kind in ("vec3", "nonneg_vec3"):
+        return _vec3(v, path, err, nonneg=kind == "nonneg_vec3")
+    if kind == "posfloat_or_list":
+        if isinstance(v, list):
+            return [_num(x, f"{path}[{i}]", err, positive=True) for i, x in enumerate(v)]
+        return _num(v, path, err, positive=True)
+    if kind == "posfloat_list_or_none":
+        if not isinstance(v, list):
+            raise err(path, f"must be a list of masses, one per agent, got {_tn(v)}")
+        return [_num(x, f"{path}[{i}]", err, positive=True) for i, x in enumerate(v)]
+    if kind == "vec3_or_list":
+        if isinstance(v, list) and v and isinstance(v[0], list):
+            return [_vec3(x, f"{path}[{i}]", err) for i, x in enumerate(v)]
+        return _vec3(v, path, err)
+    raise AssertionError(kind)
+
+
+def _num(v, path, err, positive=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise err(path, f"must be a number, got {_tn(v)}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise err(path, f"must be finite, got {v!r}")
+    if positive and not v > 0:
+        raise err(path, f"must be > 0, got {v!r}")
+    if not positive and v < 0:
+        raise err(path, f"must be >= 0, got {v!r}")
+    return v
+
+
+def _vec3(v, path, err, nonneg=False) -> list[float]:
+    if not isinstance(v, list) or len(v) != 3:
+        got = f"{len(v)} entries" if isinstance(v, list) else _tn(v)
+        raise err(path, f"must be a list of 3 numbers [x, y, z], got {got}")
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise err(f"{path}[{i}]", f"must be a number, got {_tn(x)}")
+        x = float(x)
+        if not math.isfinite(x):
+            raise err(f"{path}[{i}]", f"must be finite, got {x!r}")
+        if nonneg and x < 0:
+            raise err(f"{path}[{i}]", f"must be >= 0, got {x!r}")
+        out.append(x)
+    return out
+
+
+def _tn(v) -> str:
+    return {str: "a string", bool: "a boolean", int: "an integer", float: "a number", list: "a list",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+# ------------------------------------------------------------------ writing
+def dumps_toml(scn: dict) -> str:
+    """The resolved scenario as TOML (read back by load_scenario to the same dict)."""
+    lines = []
+    for key in TOP_KEYS:
+        lines.append(f"{key} = {_tv(scn[key])}")
+    for tname in ("plant", "payload", "contact", "desired_velocity", "controller"):
+        lines.append("")
+        lines.append(f"[{tname}]")
+        for k, v in scn[tname].items():
+            if v is not None:
+                lines.append(f"{k} = {_tv(v)}")
+    for a in scn["agents"]:
+        lines.append("")
+        lines.append("[[agents]]")
+        for k, v in a.items():
+            lines.append(f"{k} = {_tv(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def _tv(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_tv(x) for x in v) + "]"
+    raise TypeError(type(v))
