@@ -82,6 +82,22 @@ def _cmd_validate(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from .compare import CompareError, compare_logs
+
+    try:
+        devs = compare_logs(args.a, args.b, rtol=args.rtol, atol=args.atol, signals=args.signals)
+    except CompareError as exc:
+        raise ScenarioError(str(exc)) from None
+    bad = [d for d in devs if not d.ok]
+    for d in devs if args.verbose else bad:
+        state = "ok  " if d.ok else "FAIL"
+        why = d.reason or f"max |a - b| = {d.max_abs:.3e} at t = {d.at_time:g} s (allowed {d.allowed:.3e})"
+        print(f"{state} {d.signal}: {why}")
+    print(f"{len(devs) - len(bad)} passed, {len(bad)} failed (rtol={args.rtol:g}, atol={args.atol:g})")
+    return 0 if not bad and devs else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="coopcl", description="Cooperative payload transport with a "
                                 "concurrent-learning controller FMU and a PyBullet plant.")
@@ -108,6 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a scenario file without running it")
     v.add_argument("scenario")
     v.set_defaults(fn=_cmd_validate)
+    c = sub.add_parser("compare", help="compare two logs signal by signal (exit 0 only if all are in the band)")
+    c.add_argument("a")
+    c.add_argument("b")
+    c.add_argument("--rtol", type=float, default=1e-6, help="band relative to each signal's largest |value|")
+    c.add_argument("--atol", type=float, default=1e-12)
+    c.add_argument("--signals", help="comma-separated glob patterns, e.g. 'agent[[]1].*,payload.*'")
+    c.add_argument("--verbose", action="store_true", help="list passing signals too")
+    c.set_defaults(fn=_cmd_compare)
     return p
 
 

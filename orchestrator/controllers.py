@@ -122,6 +122,10 @@ class FmuController:
         self._n_in, self._n_out = len(ins), len(outs)
 
     def _last_message(self) -> str:
+        """The FMU's own explanation: pythonfmu's generic wrapper text only when there is nothing else."""
+        own = [m for m in self.messages if not m.startswith("Fatal py exception")]
+        if own:
+            return own[-1]
         return self.messages[-1] if self.messages else "no message from the FMU"
 
     def step(self, t: float, h: float, u: np.ndarray) -> np.ndarray:

@@ -29,8 +29,30 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import os
+
 import numpy as np
-import pybullet
+
+
+def _import_pybullet():
+    """Import PyBullet without its build banner, which it writes to stderr from C."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        import pybullet
+
+        return pybullet
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return pybullet
+
+
+pybullet = _import_pybullet()
 
 from .contact import contact_force, deflection_for_force
 

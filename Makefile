@@ -1,0 +1,35 @@
+# coopcl: every target makes its own virtual environment in .venv.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench results fmu clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+# Build the controller FMU, run the paper's first example through it, write CSV and figures.
+demo: $(STAMP)
+	$(BIN)/coopcl build-fmu --agents 2 --out build
+	$(BIN)/coopcl run paper-example-1 --fmu build/coopcl_controller_n2.fmu --out runs/paper-example-1 --plot
+	@echo "demo: log, summary and figures in runs/paper-example-1/"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+fmu: $(STAMP)
+	$(BIN)/coopcl build-fmu --agents 2 --out build
+
+# Regenerate the committed reference results under results/.
+results: $(STAMP)
+	$(BIN)/python -m orchestrator.reference results
+
+bench: $(STAMP)
+	$(BIN)/python bench/bench.py
+
+clean:
+	rm -rf $(VENV) build runs .pytest_cache

@@ -1,0 +1,59 @@
+"""The paper's claims, measured on full 20-s runs through the FMU (issue 2's acceptance).
+
+The same thresholds, with the same default controller settings, hold for scenarios with
+other truths (tests/scenarios/). The paper-example-1 run is also compared with the
+committed reference in results/.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, scenario_file
+from orchestrator.compare import compare_logs
+from orchestrator.master import run_scenario
+from orchestrator.scenario import load_scenario
+
+
+def check_claims(s: dict):
+    assert s["status"] == "completed"
+    for who, v in s["velocity_error"].items():
+        assert v["final"] < 1e-2, (who, v)
+    assert abs(s["payload"]["M"]["rel_error"]) < 0.01
+    for c in ("x", "y"):
+        assert abs(s["payload"][f"F_d.{c}"]["rel_error"]) < 0.01
+    for key, d in s["drag"].items():
+        limit = 0.05 if key.endswith(".z") else 0.02
+        assert abs(d["rel_error"]) < limit, (key, d)
+    for who, f in s["contact_force_error"].items():
+        assert f["final_vs_setpoint"] < 0.05, (who, f)
+
+
+@pytest.fixture(scope="module")
+def example1_run(tmp_path_factory, fmu_cache):
+    out = tmp_path_factory.mktemp("ex1")
+    res = run_scenario(load_scenario("paper-example-1"), out)
+    return out, res
+
+
+def test_paper_example_1_meets_the_claims(example1_run):
+    out, res = example1_run
+    check_claims(res.summary)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rows"] == 2001 and s["t_final"] == 20.0
+
+
+def test_paper_example_1_matches_committed_reference(example1_run):
+    """Band: 1e-6 of each signal's own scale. Differences in the last bits between machines
+    (BLAS, libm, compiler) stay orders of magnitude below it in this contracting closed loop;
+    any change to the model, the controller or the timing moves some signal far past it."""
+    out, _ = example1_run
+    devs = compare_logs(ROOT / "results" / "paper-example-1" / "log.csv", out / "log.csv", rtol=1e-6, atol=1e-12)
+    bad = [d for d in devs if not d.ok]
+    assert len(devs) == 59 and not bad, bad[:5]
+
+
+@pytest.mark.parametrize("name", ["heavy-three-agents", "four-agents-mixed"])
+def test_other_truths_meet_the_same_claims(tmp_path, name):
+    res = run_scenario(load_scenario(scenario_file(name)), tmp_path)
+    check_claims(res.summary)

@@ -1,0 +1,78 @@
+"""Closed-loop properties of the estimator, with the real PyBullet plant, in-process."""
+import numpy as np
+import pytest
+
+from controller_fmu.core import CLController
+from orchestrator.master import controller_config, plant_config
+from orchestrator.profiles import make_profile
+from plant.contact import contact_potential
+from plant.world import PointMassPlant
+
+
+def closed_loop(scn, duration, quadrature="trapezoid", every=None):
+    """Yield (t, plant, controller, y) at every step, the controller in-process."""
+    scn["controller"]["quadrature"] = quadrature
+    cfg = controller_config(scn)
+    ctl = CLController(cfg)
+    plant = PointMassPlant(plant_config(scn))
+    vd_of = make_profile(scn["desired_velocity"])
+    n, h = cfg.n_agents, scn["step"]
+    u = np.zeros(3 + 9 * n + 3)
+    try:
+        for k in range(int(round(duration / h)) + 1):
+            t = k * h
+            u[:3] = vd_of(t)
+            a = u[3:3 + 9 * n].reshape(n, 3, 3)
+            a[:, 0], a[:, 1], a[:, 2] = plant.pos[:n], plant.vel[:n], plant.contact_forces()
+            u[3 + 9 * n:] = plant.vel[n]
+            yield t, plant, ctl, None
+            y = ctl.step(t, h, u)
+            plant.advance(y[:9 * n].reshape(n, 3, 3)[:, 0])
+    finally:
+        plant.close()
+
+
+def test_lyapunov_function_never_increases(example1):
+    """V = V1 + V2 of (29), (33) along a constant-v^d run never increases (Section IV)."""
+    scn = example1
+    scn["desired_velocity"] = {"profile": "constant", "target": [2.0, 1.0, 0.0], "time_constant": 1.0, "table": ""}
+    k, M, mu = scn["contact"]["stiffness"], scn["payload"]["mass"], 1e-6
+    theta_c = np.array([*scn["payload"]["disturbance"], M])
+    C = np.array([a["drag"] for a in scn["agents"]])
+    f_d = (theta_c[:3] + [0, 0, M * scn["gravity"]]) / 2
+    z_d = f_d / k
+    vd = np.array([2.0, 1.0, 0.0])
+    V = []
+    for t, plant, ctl, _ in closed_loop(scn, 4.0):
+        z = plant.deflections()
+        xi, xi_c = plant.vel[:2] - vd, plant.vel[2] - vd
+        V1 = np.sum(contact_potential("linear", k, z) - contact_potential("linear", k, z_d) - (z - z_d) @ f_d)
+        V1 += 0.5 * 0.75 * np.sum(xi * xi) + 0.5 * M * xi_c @ xi_c
+        th, thc = C - ctl.theta_hat, theta_c - ctl.theta_c_hat
+        V2 = np.sum(th * ctl.gamma_inv * th) / (2 * mu) + thc @ ctl.gamma_inv_c @ thc / (2 * mu)
+        V.append(V1 + V2)
+    V = np.array(V)
+    dV = np.diff(V)
+    assert V[-1] < 1e-3 * V[0]  # it converges ...
+    assert dV.max() <= 0.0, f"V increased by {dV.max():.3e} at t = {np.argmax(dV) * 1e-3:.3f} s"  # ... monotonically
+
+
+def test_lambda_min_never_decreases_once_stacks_are_full(example1):
+    lam_prev = None
+    for t, plant, ctl, _ in closed_loop(example1, 3.0):
+        if ctl.stack_count.min() == ctl.config.stack_size and ctl.stack_count_c == ctl.config.stack_size:
+            lam = np.array([*ctl.lambda_min, ctl.lambda_min_c])
+            if lam_prev is not None:
+                assert np.all(lam >= lam_prev), f"lambda_min fell at t = {t}"
+            lam_prev = lam
+    assert lam_prev is not None and np.all(lam_prev > 0)
+
+
+def test_exact_quadrature_recovers_parameters_exactly(example1):
+    """With physics_substeps = 1 PyBullet is semi-implicit Euler with forces held over each step,
+    so left-rectangle window integrals are exact: the estimates must then converge to the truth
+    to rounding. This pins every sign and transpose of (16), (17), (19), (23), (24)."""
+    for t, plant, ctl, _ in closed_loop(example1, 12.0, quadrature="rectangle"):
+        pass
+    np.testing.assert_allclose(ctl.theta_hat, 0.2061, rtol=1e-6)
+    np.testing.assert_allclose(ctl.theta_c_hat, [6.7315, 2.6926, 0.0, 1.5], rtol=1e-6, atol=1e-6)
