@@ -27,6 +27,7 @@ fmu: $(STAMP)
 # Regenerate the committed reference results under results/.
 results: $(STAMP)
 	$(BIN)/python -m orchestrator.reference results
+	$(BIN)/python -m orchestrator.reference --short tests/reference
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py

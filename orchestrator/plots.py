@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_run"]
+__all__ = ["plot_run", "plot_cl_comparison", "plot_excitation"]
 
 
 def plot_run(run_dir: str | Path) -> list[Path]:
@@ -55,14 +55,14 @@ def plot_run(run_dir: str | Path) -> list[Path]:
         a.plot(t, df[f"agent[1].vel.{c}"], lw=1.2, label="agent 1")
         a.plot(t, df[f"payload.vel.{c}"], lw=1, ls="-.", label="payload")
         a.set_ylabel(f"$\\dot x_{c}$ [m/s]")
-    finish(fig, axes, "fig2_velocity.png", "Velocities of agent 1 and the payload (paper Fig. 2/6)")
+    finish(fig, axes, "velocity.png", "Velocities of agent 1 and the payload (paper Fig. 2/6)")
 
     # Fig. 3: drag-coefficient estimation errors of agent 1
     fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
     for j, c in enumerate(ax_names):
         axes.plot(t, tv["C"][0, j] - df[f"agent[1].C_hat.{c}"], label=f"$\\tilde C_1^{c}$")
     axes.set_ylabel("$C_1 - \\hat C_1$ [kg/m]")
-    finish(fig, axes, "fig3_drag_error.png", "Drag-coefficient estimation errors, agent 1 (paper Fig. 3)")
+    finish(fig, axes, "drag_error.png", "Drag-coefficient estimation errors, agent 1 (paper Fig. 3)")
 
     # Fig. 4 / 7: payload disturbance and mass estimation errors
     fig, axes = plt.subplots(2, 1, figsize=(7, 4.8), sharex=True)
@@ -71,7 +71,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     axes[0].set_ylabel("$F_d - \\hat F_d$ [N]")
     axes[1].plot(t, tv["M"] - df["payload.M_hat"], color="C3", label="$\\tilde M_c$")
     axes[1].set_ylabel("$M_c - \\hat M_c$ [kg]")
-    finish(fig, axes, "fig4_payload_error.png", "Payload disturbance and mass estimation errors (paper Fig. 4/7)")
+    finish(fig, axes, "payload_error.png", "Payload disturbance and mass estimation errors (paper Fig. 4/7)")
 
     # Fig. 5 / 8: contact-force error of agent 1
     fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
@@ -82,7 +82,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
                                   - df[[f"agent[1].f_d_hat.{c}" for c in ax_names]].to_numpy()), 99.5)
     if np.isfinite(lim) and lim > 0:
         axes.set_ylim(-1.2 * lim, 1.2 * lim)
-    finish(fig, axes, "fig5_contact_force_error.png", "Contact-force error, agent 1 (paper Fig. 5/8)")
+    finish(fig, axes, "contact_force_error.png", "Contact-force error, agent 1 (paper Fig. 5/8)")
 
     # History stacks: lambda_min
     fig, axes = plt.subplots(1, 1, figsize=(7, 3.2))
@@ -90,5 +90,82 @@ def plot_run(run_dir: str | Path) -> list[Path]:
         axes.semilogy(t, np.maximum(df[f"agent[{i}].lambda_min"], 1e-12), lw=1, label=f"agent {i}")
     axes.semilogy(t, np.maximum(df["payload.lambda_min"], 1e-12), "k", lw=1.2, label="payload")
     axes.set_ylabel("$\\lambda_{min}(\\mathscr{G})$")
-    finish(fig, axes, "fig_lambda_min.png", "Smallest eigenvalue of the history stacks")
+    finish(fig, axes, "lambda_min.png", "Smallest eigenvalue of the history stacks")
     return paths
+
+
+def _load(run):
+    import pandas as pd
+
+    from .scenario import load_scenario
+    from .summary import truth_vectors
+
+    run = Path(run)
+    scn = load_scenario(run / "scenario.toml")
+    return scn, pd.read_csv(run / "log.csv"), truth_vectors(scn)
+
+
+def plot_cl_comparison(run_on, run_off, out_png) -> Path:
+    """Parameter errors of the same run with and without concurrent learning (the paper's claim)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
+    for run, ls, label in ((run_on, "-", "CL on"), (run_off, "--", "CL off")):
+        scn, df, tv = _load(run)
+        t = df["time"]
+        for j, c in enumerate("xyz"):
+            axes[0].plot(t, (df[f"agent[1].C_hat.{c}"] - tv["C"][0, j]) / tv["C"][0, j], ls=ls, color=f"C{j}",
+                         label=f"$\\hat C_1^{c}$, {label}")
+        for j, c in enumerate("xy"):
+            axes[1].plot(t, (df[f"payload.F_d_hat.{c}"] - tv["F_d"][j]) / tv["F_d"][j], ls=ls, color=f"C{j}",
+                         label=f"$\\hat F_d^{c}$, {label}")
+        axes[2].plot(t, (df["payload.M_hat"] - tv["M"]) / tv["M"], ls=ls, color="C3", label=f"$\\hat M_c$, {label}")
+    axes[0].set_ylabel("drag: relative error")
+    axes[1].set_ylabel("disturbance: relative error")
+    axes[2].set_ylabel("mass: relative error")
+    for a in axes:
+        a.axhline(0, color="k", lw=0.5)
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7, ncol=2, loc="best")
+        a.set_ylim(-1.3, 1.3)
+    axes[-1].set_xlabel("time t [s]")
+    fig.suptitle("Parameter convergence without persistent excitation: concurrent learning on vs off\n"
+                 "paper-example-1 vs paper-example-1-no-cl (same run, cl_enabled = false)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return Path(out_png)
+
+
+def plot_excitation(run_dither, run_none, out_png) -> Path:
+    """C_hat^z with and without the z dither, and what the dither costs in contact-force error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
+    for run, ls, label in ((run_dither, "-", "with z dither"), (run_none, "--", "no excitation")):
+        scn, df, tv = _load(run)
+        t = df["time"]
+        axes[0].plot(t, df["v_d.z"], ls=ls, label=f"$v^d_z$, {label}")
+        axes[1].plot(t, (df["agent[1].C_hat.z"] - tv["C"][0, 2]) / tv["C"][0, 2], ls=ls, label=label)
+        e = np.linalg.norm(df[[f"agent[1].f.{c}" for c in "xyz"]].to_numpy()
+                           - df[[f"agent[1].f_d_hat.{c}" for c in "xyz"]].to_numpy(), axis=1)
+        axes[2].semilogy(t, np.maximum(e, 1e-6), ls=ls, label=label)
+    axes[0].set_ylabel("$v^d_z$ [m/s]")
+    axes[1].set_ylabel("$(\\hat C_1^z - C_1^z)/C_1^z$")
+    axes[2].set_ylabel("$\\|f_1 - \\hat f_1^d\\|$ [N]")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8, loc="best")
+    axes[-1].set_xlabel("time t [s]")
+    fig.suptitle("z-drag identifiability with the payload estimate initialised at the truth\n"
+                 "excitation-dither vs excitation-none", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return Path(out_png)

@@ -11,7 +11,28 @@ __all__ = ["make_profile", "load_table"]
 
 
 def make_profile(spec: dict):
-    """A function t -> v^d(t) (a new (3,) array) for a resolved [desired_velocity] table."""
+    """A function t -> v^d(t) (a new (3,) array) for a resolved [desired_velocity] table.
+
+    With ``dither_amplitude`` A > 0, a z-velocity dither A sin(2 pi f t) is added for
+    0 <= t < ``dither_duration`` (a whole number of periods, so it ends at zero):
+    a bounded excitation that makes the z drag identifiable (docs/decisions.md).
+    """
+    base = _base_profile(spec)
+    A = float(spec.get("dither_amplitude", 0.0))
+    if A == 0.0:
+        return base
+    w = 2.0 * math.pi * float(spec["dither_frequency"])
+    t_end = float(spec["dither_duration"])
+
+    def dithered(t):
+        v = base(t)
+        if t < t_end:
+            v[2] += A * math.sin(w * t)
+        return v
+    return dithered
+
+
+def _base_profile(spec: dict):
     kind = spec["profile"]
     target = np.asarray(spec["target"], dtype=float)
     if kind == "constant":

@@ -66,7 +66,9 @@ PAYLOAD_KEYS = {"mass": ("posfloat", None), "disturbance": ("vec3", [0.0, 0.0, 0
 CONTACT_KEYS = {"model": ("choice:linear,quartic", "linear"), "stiffness": ("posfloat", None)}
 AGENT_KEYS = {"mass": ("posfloat", None), "attach": ("vec3", None), "drag": ("nonneg_vec3", None)}
 VD_KEYS = {"profile": ("choice:" + ",".join(PROFILES), None), "target": ("vec3", [0.0, 0.0, 0.0]),
-           "time_constant": ("posfloat", 1.0), "table": ("str", "")}
+           "time_constant": ("posfloat", 1.0), "table": ("str", ""),
+           "dither_amplitude": ("nonneg", 0.0), "dither_frequency": ("posfloat", 2.0),
+           "dither_duration": ("nonneg", 1.0)}
 TABLES = {"plant": PLANT_KEYS, "payload": PAYLOAD_KEYS, "contact": CONTACT_KEYS,
           "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS}
 
@@ -169,6 +171,13 @@ def resolve(doc: dict, label: str = "<scenario>", base: Path | None = None) -> d
     if out["plant"]["vehicle"] != "point":
         raise err("plant.vehicle", f"{out['plant']['vehicle']!r} is not available yet; use \"point\"")
     vd = out["desired_velocity"]
+    if vd["dither_amplitude"] > 0:
+        cycles = vd["dither_duration"] * vd["dither_frequency"]
+        if abs(cycles - round(cycles)) > 1e-9 * max(1.0, cycles) or round(cycles) < 1:
+            raise err("desired_velocity.dither_duration",
+                      f"must hold a whole number of periods of dither_frequency, got {cycles:g} periods")
+        if out["dimension"] == 2:
+            raise err("desired_velocity.dither_amplitude", "the z dither has no effect in dimension = 2")
     if vd["profile"] == "table":
         if not vd["table"]:
             raise err("desired_velocity.table", "required with profile = \"table\" (a CSV of time,x,y,z)")

@@ -30,8 +30,8 @@ def test_run_writes_a_complete_run_folder(tmp_path):
     out = tmp_path / "run"
     r = coopcl("run", short_scenario(tmp_path), "--out", out, "--plot")
     assert r.returncode == 0, r.stderr
-    for f in ("log.csv", "summary.json", "scenario.toml", "fmu.json", "fig2_velocity.png", "fig3_drag_error.png",
-              "fig4_payload_error.png", "fig5_contact_force_error.png", "fig_lambda_min.png"):
+    for f in ("log.csv", "summary.json", "scenario.toml", "fmu.json", "velocity.png", "drag_error.png",
+              "payload_error.png", "contact_force_error.png", "lambda_min.png"):
         assert (out / f).is_file(), f
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "completed" and s["rows"] == 151 and s["controller"] == "fmu"
@@ -76,6 +76,11 @@ def test_valid_base_document_is_valid(tmp_path):
     ('step = -0.001\n' + VALID, "step: must be > 0"),
     ('log_interval = 0.0015\n' + VALID, "log_interval: 0.0015 is not a whole multiple of step"),
     (VALID.replace("mass = 1.0", "mass = 1"), None),
+    (VALID.replace('profile = "exp_ramp"', 'profile = "table"'), "desired_velocity.table: required"),
+    (VALID.replace('profile = "exp_ramp"', 'profile = "table"\ntable = "nope.csv"'), "desired_velocity.table: "),
+    (VALID.replace('profile = "exp_ramp"', 'profile = "exp_ramp"\ndither_amplitude = 0.1\ndither_duration = 0.3'),
+     "dither_duration: must hold a whole number of periods"),
+    (VALID.replace('profile = "exp_ramp"', 'profile = "sawtooth"'), "desired_velocity.profile: must be one of"),
     ('name = "x"\n[payload]\nmass = 0.0\n', "payload.mass: must be > 0"),
     ('name = "x"\n[payload]\nmass = nan\n', "payload.mass: must be finite"),
     ('name = "x"\n[payload]\nmass = 1.0\n[contact]\nstiffness = 1e4\n[desired_velocity]\nprofile = "exp_ramp"\n'
