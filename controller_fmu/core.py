@@ -59,6 +59,13 @@ class ControllerConfig:
     dimension: int = 3  # 3: R^3; 2: the horizontal x-y plane
     cl_enabled: bool = True  # False: the plain gradient law (k = 0 in effect)
     quadrature: str = "trapezoid"  # sampled signals in the window integrals: "trapezoid" | "rectangle"
+    # Payload change detection (beyond the paper; docs/decisions.md): once the payload
+    # estimate explains the data, a sustained mismatch of new windows means the payload
+    # changed, and the payload history stack is emptied so that it can refill.
+    change_rel: float = 0.05  # mismatch threshold, relative to the mean contact force; 0: off
+    change_abs: float = 0.1  # N, added to the threshold (noise floor)
+    change_window: float = 0.1  # s of consecutive mismatch before the stack is emptied
+    change_arm_time: float = 1.0  # s of consistent data (mismatch < threshold/2) before detection arms
 
     def __post_init__(self) -> None:
         n = self.n_agents
@@ -94,7 +101,8 @@ class ControllerConfig:
         for name in ("mu_agent", "mu_payload", "alpha_agent", "alpha_payload", "beta_agent",
                      "beta_payload", "gamma0_agent", "gamma0_payload", "gamma_max", "tau"):
             _check(name, getattr(self, name), positive=True)
-        for name in ("k_agent", "k_payload", "dwell_time", "t_collect", "g"):
+        for name in ("k_agent", "k_payload", "dwell_time", "t_collect", "g", "change_rel", "change_abs",
+                     "change_window", "change_arm_time"):
             _check(name, getattr(self, name), nonnegative=True)
         if self.gamma_max < max(self.gamma0_agent, self.gamma0_payload):
             raise ConfigError("gamma_max: must be at least gamma0_agent and gamma0_payload")
@@ -195,6 +203,10 @@ class CLController:
         self.sum_GcPc = np.zeros(d + 1)
         self.lambda_min_c = 0.0
         self.lambda_max_c = 0.0
+        self._consistent_since = None  # change detection: start of the current consistent stretch
+        self._mismatch_since = None
+        self.change_armed = False
+        self.stack_purges = 0  # times the payload stack was emptied
         # Window integrals: cumulative sums sampled at every step, in a ring buffer.
         # Row layout: [CH (N d), CY (N d), v (N d), Cf_sum (d), v_c (d), t]
         self._row_len = 3 * n * d + 2 * d + 1
@@ -333,6 +345,8 @@ class CLController:
             self.lambda_min[i] = self.sum_GG[i].min()
             self.lambda_max[i] = self.sum_GG[i].max()
 
+        if c.change_rel > 0 and self.cl_active:
+            self._detect_change(t, tau_w, Gc, Pc)
         # Payload: script-G_c = sum G G^T is (d+1) x (d+1).
         if self.stack_count_c < M:
             s = self.stack_count_c
@@ -355,6 +369,44 @@ class CLController:
         ev = np.linalg.eigvalsh(self.sum_GcGc)
         self.lambda_min_c = max(float(ev[0]), 0.0)
         self.lambda_max_c = float(ev[-1])
+
+    def _detect_change(self, t: float, tau_w: float, Gc: np.ndarray, Pc: np.ndarray) -> None:
+        """Empty the payload stack when new windows keep contradicting theta_hat_c.
+
+        Mismatch: the mean force residual |P_c - G_c^T theta_hat_c| / tau of the newest window.
+        It is compared with change_rel |P_c| / tau + change_abs. Detection arms only after
+        change_arm_time of consistent data (mismatch below half the threshold), so the
+        initial convergence never triggers it; it disarms when it fires.
+        """
+        c = self.config
+        mismatch = float(np.linalg.norm(Pc - Gc.T @ self.theta_c_hat)) / tau_w
+        threshold = c.change_rel * float(np.linalg.norm(Pc)) / tau_w + c.change_abs
+        eps = 1e-9 * self._h
+        if not self.change_armed:
+            if mismatch < 0.5 * threshold:
+                if self._consistent_since is None:
+                    self._consistent_since = t
+                if t - self._consistent_since >= c.change_arm_time - eps:
+                    self.change_armed = True
+            else:
+                self._consistent_since = None
+            return
+        if mismatch <= threshold:
+            self._mismatch_since = None
+            return
+        if self._mismatch_since is None:
+            self._mismatch_since = t
+        if t - self._mismatch_since >= c.change_window - eps:
+            self.stack_count_c = 0
+            self.stack_Gc[:] = 0.0
+            self.stack_Pc[:] = 0.0
+            self.sum_GcGc[:] = 0.0
+            self.sum_GcPc[:] = 0.0
+            self.lambda_min_c = self.lambda_max_c = 0.0
+            self.stack_changed_at_c = -np.inf
+            self.stack_purges += 1
+            self.change_armed = False
+            self._consistent_since = self._mismatch_since = None
 
     # ---------------------------------------------------- estimator update
     def _update_estimates(self, h: float, v, speed, xi) -> None:
@@ -447,6 +499,10 @@ _GLOBAL_PARAMETERS = [
     ("stack_size", "Integer", "", "M, number of points in every history stack", "stack_size"),
     ("dwell_time", "Real", "s", "minimum time between two changes of a full history stack", "dwell_time"),
     ("t_collect", "Real", "s", "data-collection time: concurrent-learning terms off before it", "t_collect"),
+    ("change_rel", "Real", "", "payload-change detection threshold, relative to the mean contact force (0: off)", "change_rel"),
+    ("change_abs", "Real", "N", "payload-change detection threshold, absolute part", "change_abs"),
+    ("change_window", "Real", "s", "sustained mismatch before the payload history stack is emptied", "change_window"),
+    ("change_arm_time", "Real", "s", "consistent data needed before payload-change detection arms", "change_arm_time"),
     ("payload.F_d_hat0.x", "Real", "N", "initial estimate of the payload disturbance F_d, x", ("theta_c_hat0", 0)),
     ("payload.F_d_hat0.y", "Real", "N", "initial estimate of the payload disturbance F_d, y", ("theta_c_hat0", 1)),
     ("payload.F_d_hat0.z", "Real", "N", "initial estimate of the payload disturbance F_d, z", ("theta_c_hat0", 2)),

@@ -28,6 +28,11 @@ def _cmd_run(args) -> int:
 
         plot_run(out)
     s = res.summary
+    for who, sat in s.get("actuator_saturation", {}).items():
+        if sat["fraction_of_steps"] > 0:
+            print(f"coopcl: warning: {scn['name']}: {who}'s force saturated at actuator.max_force in "
+                  f"{100 * sat['fraction_of_steps']:.2f} % of the steps (first at t = {sat['first_at']:g} s)",
+                  file=sys.stderr)
     if res.status == "completed":
         if not args.quiet:
             print(f"{scn['name']}: completed {s['t_final']:g} s in {s['wall_time_s']:.2f} s wall "

@@ -57,7 +57,8 @@ def controller_config(scn: dict) -> ControllerConfig:
     )
     for key in ("mu_agent", "mu_payload", "k_agent", "k_payload", "alpha_agent", "alpha_payload", "beta_agent",
                 "beta_payload", "gamma0_agent", "gamma0_payload", "gamma_max", "tau", "stack_size", "dwell_time",
-                "t_collect", "cl_enabled", "quadrature"):
+                "t_collect", "cl_enabled", "quadrature", "change_rel", "change_abs", "change_window",
+                "change_arm_time"):
         setattr(cfg, key, c[key])
     cfg.validate()
     return cfg
@@ -121,6 +122,8 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     plant = PointMassPlant(plant_config(scn))
     vd_of = make_profile(scn["desired_velocity"])
 
+    faults = _Faults(scn, n)
+    wd = scn["watchdog"]
     n_in = 3 + 9 * n
     u = np.zeros(n_in + 3)
     columns = log_columns(n)
@@ -152,15 +155,20 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 status, t_stop = "interrupted", t
                 message = f"interrupted by signal {signal.Signals(interrupted['sig']).name} at t = {t:.6g} s"
                 break
+            if faults.active:
+                faults.before_step(t, plant)
             u[0:3] = vd_of(t)
             a = u[3:n_in].reshape(n, 3, 3)
             a[:, 0] = plant.pos[:n]
             a[:, 1] = plant.vel[:n]
             a[:, 2] = plant.contact_forces()
             u[n_in:] = plant.vel[n]
-            if not np.all(np.isfinite(u)):
-                status, t_stop, message = "diverged", t, f"plant state became non-finite at t = {t:.6g} s"
+            cause = _watchdog(t, u, plant, wd)
+            if cause:
+                status, t_stop, message = "diverged", t, cause
                 break
+            if faults.noisy:
+                faults.add_noise(u, n_in)
             try:
                 y = ctrl.step(t, h, u)
             except ControllerError as exc:
@@ -177,7 +185,10 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
                 break
             if k < steps:
-                plant.advance(y[:9 * n].reshape(n, 3, 3)[:, 0])
+                F = y[:9 * n].reshape(n, 3, 3)[:, 0]
+                if faults.max_force is not None:
+                    F = faults.saturate(t, F)
+                plant.advance(F)
             if bar is not None and k % 1000 == 0:
                 bar.update(min(1000, steps - bar.n))
     finally:
@@ -191,6 +202,7 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
         plant.close()
 
     summary = summarise(scn, log.path, cfg)
+    summary.update(faults.report())
     summary.update({
         "status": status,
         "message": message,
@@ -203,6 +215,90 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     })
     _write_text(out_dir / "summary.json", json.dumps(_clean(summary), indent=2) + "\n")
     return RunResult(out_dir=out_dir, status=status, summary=summary, message=message)
+
+
+def _watchdog(t: float, u: np.ndarray, plant, wd: dict) -> str:
+    """Why the run must stop now, or ''. Checks the true state, before any sensor noise."""
+    if not np.all(np.isfinite(u)) or not np.all(np.isfinite(plant.pos)):
+        return f"plant state became non-finite at t = {t:.6g} s"
+    z = np.linalg.norm(plant.deflections(), axis=1)
+    if z.max() > wd["max_deflection"]:
+        i = int(np.argmax(z))
+        return (f"contact deflection of agent {i + 1} reached {z[i]:.4g} m > watchdog.max_deflection = "
+                f"{wd['max_deflection']:g} m at t = {t:.6g} s")
+    speed = np.linalg.norm(plant.vel, axis=1)
+    if speed.max() > wd["max_speed"]:
+        j = int(np.argmax(speed))
+        who = "payload" if j == plant.n else f"agent {j + 1}"
+        return (f"speed of the {who} reached {speed[j]:.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
+                f"at t = {t:.6g} s")
+    return ""
+
+
+class _Faults:
+    """Sensor noise, actuator saturation, a payload mass change and a wind gust (all seeded)."""
+
+    def __init__(self, scn: dict, n: int):
+        nz = scn["noise"]
+        self.sigma = (nz["position"], nz["velocity"], nz["force"])
+        self.noisy = any(s > 0 for s in self.sigma)
+        self.rng = np.random.default_rng(nz["seed"])
+        self.max_force = scn["actuator"]["max_force"]
+        self.sat_steps = np.zeros(n, dtype=np.int64)
+        self.sat_first: list[float | None] = [None] * n
+        self.steps = 0
+        pc = scn["payload_change"]
+        self.change_time, self.change_mass = pc["time"], pc["mass"]
+        self.changed = False
+        w = scn["wind"]
+        self.wind_start, self.wind_len, self.wind_v = w["start"], w["duration"], np.array(w["velocity"])
+        self.windy = self.wind_len > 0 and bool(np.any(self.wind_v != 0))
+        self.active = self.change_time is not None or self.windy
+
+    def before_step(self, t: float, plant) -> None:
+        if self.change_time is not None and not self.changed and t >= self.change_time - 1e-12:
+            plant.set_payload_mass(self.change_mass)
+            self.changed = True
+        if self.windy:
+            s = (t - self.wind_start) / self.wind_len
+            # a raised-cosine gust: 0 -> velocity -> 0 over [start, start + duration]
+            plant.wind = self.wind_v * (0.5 - 0.5 * np.cos(2 * np.pi * s)) if 0.0 <= s <= 1.0 else 0.0 * self.wind_v
+
+    def add_noise(self, u: np.ndarray, n_in: int) -> None:
+        """White Gaussian noise on what the sensors report (the plant keeps the truth)."""
+        n = (n_in - 3) // 9
+        sp, sv, sf = self.sigma
+        a = u[3:n_in].reshape(n, 3, 3)
+        if sp > 0:
+            a[:, 0] += self.rng.normal(0.0, sp, (n, 3))
+        if sv > 0:
+            a[:, 1] += self.rng.normal(0.0, sv, (n, 3))
+            u[n_in:] += self.rng.normal(0.0, sv, 3)
+        if sf > 0:
+            a[:, 2] += self.rng.normal(0.0, sf, (n, 3))
+
+    def saturate(self, t: float, F: np.ndarray) -> np.ndarray:
+        """|F_i| <= max_force: the actuator delivers the commanded direction, clipped in size."""
+        self.steps += 1
+        norm = np.linalg.norm(F, axis=1)
+        over = norm > self.max_force
+        if not over.any():
+            return F
+        F = F.copy()
+        F[over] *= (self.max_force / norm[over])[:, None]
+        self.sat_steps += over
+        for i in np.flatnonzero(over):
+            if self.sat_first[i] is None:
+                self.sat_first[i] = t
+        return F
+
+    def report(self) -> dict:
+        out = {}
+        if self.max_force is not None:
+            out["actuator_saturation"] = {
+                f"agent[{i + 1}]": {"fraction_of_steps": float(self.sat_steps[i] / max(self.steps, 1)),
+                                    "first_at": self.sat_first[i]} for i in range(len(self.sat_steps))}
+        return out
 
 
 def _progress(total: int, name: str):

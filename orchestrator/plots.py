@@ -19,7 +19,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     import pandas as pd
 
     from .scenario import load_scenario
-    from .summary import truth_vectors
+    from .summary import mass_truth, truth_vectors
 
     run = Path(run_dir)
     scn = load_scenario(run / "scenario.toml")
@@ -69,7 +69,7 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     for j, c in enumerate(ax_names):
         axes[0].plot(t, tv["F_d"][j] - df[f"payload.F_d_hat.{c}"], label=f"$\\tilde F_d^{c}$")
     axes[0].set_ylabel("$F_d - \\hat F_d$ [N]")
-    axes[1].plot(t, tv["M"] - df["payload.M_hat"], color="C3", label="$\\tilde M_c$")
+    axes[1].plot(t, mass_truth(scn, t) - df["payload.M_hat"], color="C3", label="$\\tilde M_c$")
     axes[1].set_ylabel("$M_c - \\hat M_c$ [kg]")
     finish(fig, axes, "payload_error.png", "Payload disturbance and mass estimation errors (paper Fig. 4/7)")
 

@@ -42,6 +42,18 @@ def _base_profile(spec: dict):
         return lambda t: (1.0 - math.exp(-t / T)) * target
     if kind == "paper_piecewise":  # paper, eq. (38)
         return paper_piecewise
+    if kind == "exp_steps":  # a sequence of exponential ramps: at t_i, head for v_i with time constant T
+        T = float(spec["time_constant"])
+        steps = [(float(t0), np.asarray(v, dtype=float)) for t0, v in spec["steps"]]
+
+        def exp_steps(t):
+            v = np.zeros(3)
+            for t0, target in steps:
+                if t < t0:
+                    break
+                v = v + (1.0 - math.exp(-(t - t0) / T)) * (target - v)
+            return v
+        return exp_steps
     if kind == "table":
         t_tab, v_tab = load_table(Path(spec["table"]))
         def table(t):

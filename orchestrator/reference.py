@@ -15,7 +15,8 @@ import tempfile
 from pathlib import Path
 
 REFERENCES = ["paper-example-1", "paper-example-2", "paper-example-1-no-cl", "planar-3-agents",
-              "quartic-contact", "excitation-dither", "excitation-none"]
+              "quartic-contact", "excitation-dither", "excitation-none", "noisy-sensors", "payload-pickup",
+              "wind-gust", "actuator-saturation"]
 DECIMATE = 4  # 0.01 s logging -> 0.04 s rows in the committed log
 SHORT_DURATION = 2.0  # s, the short regression references
 SHORT_LOG_INTERVAL = 0.05  # s
@@ -33,7 +34,11 @@ def short_scenario(name: str) -> dict:
     from .scenario import load_scenario
 
     scn = load_scenario(name)
-    scn["duration"] = SHORT_DURATION
+    events = [scn["payload_change"]["time"] or 0.0]
+    if scn["wind"]["duration"] > 0:
+        events.append(scn["wind"]["start"] + scn["wind"]["duration"])
+    # long enough to include the scenario's event, if it has one
+    scn["duration"] = max(SHORT_DURATION, round(max(events) + 1.0, 6))
     scn["log_interval"] = SHORT_LOG_INTERVAL
     return scn
 

@@ -20,7 +20,7 @@ class ScenarioError(Exception):
     """A scenario (or study) file is malformed: the message is one line, file: key: reason."""
 
 
-PROFILES = ("constant", "exp_ramp", "paper_piecewise", "table")
+PROFILES = ("constant", "exp_ramp", "paper_piecewise", "table", "exp_steps")
 
 # The [controller] table: key -> (kind, default). Defaults are the paper's values where
 # it gives them and the choices of docs/decisions.md where it does not.
@@ -44,6 +44,10 @@ CONTROLLER_KEYS: dict[str, tuple[str, Any]] = {
     "t_collect": ("nonneg", 1.0),
     "cl_enabled": ("bool", True),
     "quadrature": ("choice:trapezoid,rectangle", "trapezoid"),
+    "change_rel": ("nonneg", 0.05),
+    "change_abs": ("nonneg", 0.1),
+    "change_window": ("nonneg", 0.1),
+    "change_arm_time": ("nonneg", 1.0),
     "C_hat0": ("vec3_or_list", [0.0, 0.0, 0.0]),
     "F_d_hat0": ("vec3", [0.0, 0.0, 0.0]),
     "M_hat0": ("nonneg", 0.0),
@@ -68,9 +72,17 @@ AGENT_KEYS = {"mass": ("posfloat", None), "attach": ("vec3", None), "drag": ("no
 VD_KEYS = {"profile": ("choice:" + ",".join(PROFILES), None), "target": ("vec3", [0.0, 0.0, 0.0]),
            "time_constant": ("posfloat", 1.0), "table": ("str", ""),
            "dither_amplitude": ("nonneg", 0.0), "dither_frequency": ("posfloat", 2.0),
-           "dither_duration": ("nonneg", 1.0)}
+           "dither_duration": ("nonneg", 1.0), "steps": ("steps", [])}
+WATCHDOG_KEYS = {"max_deflection": ("posfloat", 0.05), "max_speed": ("posfloat", 100.0)}
+NOISE_KEYS = {"seed": ("nonneg_int", 0), "position": ("nonneg", 0.0), "velocity": ("nonneg", 0.0),
+              "force": ("nonneg", 0.0)}
+ACTUATOR_KEYS = {"max_force": ("posfloat_or_none", None)}
+PAYLOAD_CHANGE_KEYS = {"time": ("nonneg_or_none", None), "mass": ("posfloat_or_none", None)}
+WIND_KEYS = {"start": ("nonneg", 0.0), "duration": ("nonneg", 0.0), "velocity": ("vec3", [0.0, 0.0, 0.0])}
 TABLES = {"plant": PLANT_KEYS, "payload": PAYLOAD_KEYS, "contact": CONTACT_KEYS,
-          "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS}
+          "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS, "watchdog": WATCHDOG_KEYS,
+          "noise": NOISE_KEYS, "actuator": ACTUATOR_KEYS, "payload_change": PAYLOAD_CHANGE_KEYS,
+          "wind": WIND_KEYS}
 
 
 def builtin_names() -> list[str]:
@@ -171,6 +183,13 @@ def resolve(doc: dict, label: str = "<scenario>", base: Path | None = None) -> d
     if out["plant"]["vehicle"] != "point":
         raise err("plant.vehicle", f"{out['plant']['vehicle']!r} is not available yet; use \"point\"")
     vd = out["desired_velocity"]
+    if vd["profile"] == "exp_steps" and not vd["steps"]:
+        raise err("desired_velocity.steps", "required with profile = \"exp_steps\": [[t0, [vx, vy, vz]], ...]")
+    pc = out["payload_change"]
+    if (pc["time"] is None) != (pc["mass"] is None):
+        raise err("payload_change", "needs both time and mass")
+    if pc["time"] is not None and pc["time"] >= dur:
+        raise err("payload_change.time", f"{pc['time']!r} is not inside the run (duration {dur!r})")
     if vd["dither_amplitude"] > 0:
         cycles = vd["dither_duration"] * vd["dither_frequency"]
         if abs(cycles - round(cycles)) > 1e-9 * max(1.0, cycles) or round(cycles) < 1:
@@ -224,6 +243,27 @@ def _value(table: dict, key: str, spec: tuple[str, Any], path: str, err):
         if not isinstance(v, str) or v not in opts:
             raise err(path, f"must be one of {', '.join(repr(o) for o in opts)}, got {v!r}")
         return v
+    if kind == "nonneg_int":
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise err(path, f"must be an integer >= 0, got {v!r}")
+        return v
+    if kind == "posfloat_or_none":
+        return _num(v, path, err, positive=True)
+    if kind == "nonneg_or_none":
+        return _num(v, path, err)
+    if kind == "steps":
+        if not isinstance(v, list):
+            raise err(path, "must be a list of [time, [vx, vy, vz]]")
+        steps, last = [], -math.inf
+        for i, st in enumerate(v):
+            if not isinstance(st, list) or len(st) != 2:
+                raise err(f"{path}[{i}]", "must be [time, [vx, vy, vz]]")
+            t0 = _num(st[0], f"{path}[{i}][0]", err)
+            if t0 <= last:
+                raise err(f"{path}[{i}][0]", "step times must increase strictly")
+            last = t0
+            steps.append([t0, _vec3(st[1], f"{path}[{i}][1]", err)])
+        return steps
     if kind == "posint":
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise err(path, f"must be an integer >= 1, got {v!r}")
@@ -288,7 +328,7 @@ def dumps_toml(scn: dict) -> str:
     lines = []
     for key in TOP_KEYS:
         lines.append(f"{key} = {_tv(scn[key])}")
-    for tname in ("plant", "payload", "contact", "desired_velocity", "controller"):
+    for tname in TABLES:
         lines.append("")
         lines.append(f"[{tname}]")
         for k, v in scn[tname].items():

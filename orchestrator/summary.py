@@ -12,7 +12,7 @@ import numpy as np
 from controller_fmu.core import ControllerConfig
 from plant.contact import contact_force  # noqa: F401  (documentation: f = grad P)
 
-__all__ = ["summarise", "truth_vectors", "settling_time"]
+__all__ = ["summarise", "truth_vectors", "settling_time", "mass_truth"]
 
 VEL_TOL = 1e-2  # m/s, the paper-claim threshold of issue 2
 REL_TOL = 0.01  # 1 % for the estimates
@@ -22,6 +22,8 @@ def truth_vectors(scn: dict) -> dict:
     n = len(scn["agents"])
     F_d = np.array(scn["payload"]["disturbance"])
     M = scn["payload"]["mass"]
+    if scn.get("payload_change", {}).get("mass") is not None:
+        M = scn["payload_change"]["mass"]  # the truth at the end of the run
     g = scn["gravity"]
     planar = scn["dimension"] == 2
     F_c = F_d + (np.zeros(3) if planar else np.array([0.0, 0.0, M * g]))  # eq. (9)
@@ -30,8 +32,19 @@ def truth_vectors(scn: dict) -> dict:
     return {"F_d": F_d, "M": M, "C": np.array([a["drag"] for a in scn["agents"]]), "f_d": F_c / n, "n": n}
 
 
+def mass_truth(scn: dict, t: np.ndarray) -> np.ndarray:
+    """The true payload mass at each time (it may change once: [payload_change])."""
+    M_t = np.full(len(t), float(scn["payload"]["mass"]))
+    pc = scn.get("payload_change", {})
+    if pc.get("time") is not None:
+        M_t[np.asarray(t) >= pc["time"]] = pc["mass"]
+    return M_t
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
     """The first logged time after which |err| stays <= tol to the end (None: never)."""
+    if len(t) == 0:
+        return None
     bad = np.flatnonzero(~(np.abs(err) <= tol))
     if bad.size == 0:
         return float(t[0])
@@ -90,10 +103,19 @@ def summarise(scn: dict, log_path: str | Path, cfg: ControllerConfig | None = No
             entry["t_1pct"] = settling_time(t, err / truth, REL_TOL)
         pay[f"F_d.{c}"] = entry
     M_hat = data[:, col["payload.M_hat"]]
-    rel = (M_hat - tv["M"]) / tv["M"]
+    pc = scn.get("payload_change", {})
+    M_t = mass_truth(scn, t)
+    rel = (M_hat - M_t) / M_t
     pay["M"] = {"truth": float(tv["M"]), "final": float(M_hat[-1]), "rel_error": float(rel[-1]),
                 "t_1pct": settling_time(t, rel, REL_TOL)}
     out["payload"] = pay
+    if pc.get("time") is not None:
+        after = t >= pc["time"]
+        t_re = settling_time(t[after], rel[after], REL_TOL)
+        out["payload_change"] = {"time": pc["time"], "mass_before": scn["payload"]["mass"], "mass_after": pc["mass"],
+                                 "t_reconverge_1pct": t_re,
+                                 "reconverge_after_s": None if t_re is None else t_re - pc["time"]}
+
     force = {}
     for i in range(1, n + 1):
         f = V(f"agent[{i}].f")[:, :dims]

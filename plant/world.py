@@ -102,6 +102,7 @@ class PointMassPlant:
         self.payload = self._body(cfg.payload_mass, x_c0)
         self.agents = [self._body(float(self.m[i]), x0[i]) for i in range(self.n)]
         self.bodies = [*self.agents, self.payload]
+        self.wind = np.zeros(3)  # air velocity, m/s: drag acts on the velocity relative to it
         self.pos = np.zeros((self.n + 1, 3))  # rows: agents, then payload
         self.vel = np.zeros((self.n + 1, 3))
         self._read()
@@ -155,6 +156,10 @@ class PointMassPlant:
             "z": self.deflections(),
         }
 
+    def set_payload_mass(self, mass: float) -> None:
+        """Change the true payload mass (picking up or dropping part of the load)."""
+        self._pb.changeDynamics(self.payload, -1, mass=float(mass))
+
     def dynamics_info(self) -> list[tuple]:
         return [self._pb.getDynamicsInfo(b, -1) for b in self.bodies]
 
@@ -167,8 +172,8 @@ class PointMassPlant:
         wf = pybullet.WORLD_FRAME
         for _ in range(self.cfg.substeps):
             f = self.contact_forces()
-            v = self.vel[:self.n]
-            drag = self.C * np.linalg.norm(v * mask, axis=1, keepdims=True) * v * mask
+            v = (self.vel[:self.n] - self.wind) * mask  # air-relative velocity
+            drag = self.C * np.linalg.norm(v, axis=1, keepdims=True) * v
             agent_force = F - f - drag  # eq. (8) less gravity, which PyBullet applies
             payload_force = (f.sum(axis=0) - self.F_d) * mask  # eq. (7) less gravity
             for i, b in enumerate(self.agents):

@@ -127,3 +127,15 @@ def test_compare_passes_itself_and_fails_perturbed(tmp_path):
     missing.write_text("\n".join(",".join(l.split(",")[i] for i in keep) for l in lines) + "\n")
     r = coopcl("compare", log, missing)
     assert r.returncode == 1 and "agent[1].F.x: missing" in r.stdout
+
+
+@pytest.mark.parametrize("name", __import__("orchestrator.scenario", fromlist=["x"]).builtin_names())
+def test_resolved_scenarios_round_trip(name, tmp_path):
+    """scenario.toml in a run folder must load back to the same resolved scenario."""
+    from orchestrator.scenario import dumps_toml, load_scenario
+
+    scn = load_scenario(name)
+    path = tmp_path / "s.toml"
+    path.write_text(dumps_toml(scn))
+    again = load_scenario(path)
+    assert again == scn
