@@ -185,6 +185,7 @@ class CLController:
         self.grav = np.zeros(d)
         if d == 3:
             self.grav[2] = c.g
+        self._grav_nd = np.tile(self.grav, n)
         # History stacks (eqs. 17, 18, 23). Agents: G is diagonal, stored as (N, M, d).
         M = c.stack_size
         self.stack_G = np.zeros((n, M, d))
@@ -203,17 +204,30 @@ class CLController:
         self.sum_GcPc = np.zeros(d + 1)
         self.lambda_min_c = 0.0
         self.lambda_max_c = 0.0
+        # Screens and caches, refreshed whenever a stack changes (_offer_agent, _payload_stack_changed).
+        self._agents_filling = True
+        self._arange_n = np.arange(n)
+        self._j_star = np.zeros(n, dtype=int)  # the weakest axis of each agent's script-G
+        self._min_g2 = np.zeros(n)  # the smallest stored G_{s, j*}^2
+        self._v_min_c = np.zeros(d + 1)  # eigenvector of lambda_min(script-G_c)
+        self._min_q_c = 0.0  # min_s |G_s^T v|^2
+        self._gamma_floor = 1.0 / c.gamma_max
         self._consistent_since = None  # change detection: start of the current consistent stretch
         self._mismatch_since = None
         self.change_armed = False
         self.stack_purges = 0  # times the payload stack was emptied
         # Window integrals: cumulative sums sampled at every step, in a ring buffer.
-        # Row layout: [CH (N d), CY (N d), v (N d), Cf_sum (d), v_c (d), t]
+        # Row layout: [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t] (see _record)
         self._row_len = 3 * n * d + 2 * d + 1
+        self._n_int = 2 * n * d + d  # the integrals' part of a row
+        self._rect, self._prev_rect = np.zeros(n * d), np.zeros(n * d)
+        self._trap, self._prev_trap = np.zeros(self._n_int), np.zeros(self._n_int)
+        self._inv_m = 1.0 / self.m[:, None]
+        self._neg_inv_m = -self._inv_m
+        self._trapezoid = c.quadrature == "trapezoid"
         self._ring: np.ndarray | None = None
         self._k = 0
         self._h: float | None = None
-        self._prev: tuple | None = None  # (F/m, f/m, Y/m, f_sum) of the previous sample
         self._cum = np.zeros(self._row_len)
         self.cl_active = False
         self._out = np.zeros(self.n_outputs)
@@ -224,7 +238,7 @@ class CLController:
         if not h > 0 or not math.isfinite(h):
             raise ConfigError(f"step size: must be a finite number > 0, got {h!r}")
         u = np.asarray(u, dtype=float)
-        if not np.all(np.isfinite(u)):
+        if not math.isfinite(u.sum()) and not np.all(np.isfinite(u)):  # one reduction; the exact test on failure
             raise ValueError(f"input: non-finite value in {_first_bad(u, n)}")
         if self._h is None:
             self._start(h)
@@ -260,6 +274,17 @@ class CLController:
         self._h = h
         self._n_win = n_win
         self._ring = np.zeros((n_win + 1, self._row_len))
+        # Constants of the estimator update for this step size.
+        self._e_agent = math.exp(-c.beta_agent * h)
+        self._e_payload = math.exp(-c.beta_payload * h)
+        self._c1_agent = (1.0 - self._e_agent) / c.beta_agent
+        self._c1_payload = (1.0 - self._e_payload) / c.beta_payload
+        self._kh_agent = c.k_agent * h
+        self._kh_payload = c.k_payload * h
+        self._hmu_agent = h * c.mu_agent
+        self._hmu_payload = h * c.mu_payload
+        self._cache_agent_rates()
+        self._cache_payload_rates()
 
     def _write_outputs(self, F: np.ndarray, fd_hat: np.ndarray) -> None:
         n, d = self.n, self.d
@@ -277,81 +302,89 @@ class CLController:
 
     # ------------------------------------------------- integrals and stacks
     def _record(self, t, h, F, f, Yv, v, v_c) -> None:
-        """Advance the cumulative integrals to the sample at t and push a ring row."""
-        c, n, d = self.config, self.n, self.d
+        """Advance the cumulative integrals to the sample at t and push a ring row.
+
+        Row layout: [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t]: the integrals first,
+        so that one vector operation advances all of them. Per sample,
+          rect = F_i/m_i - g e3      held over each step: its integral is exact as a rectangle sum;
+          trap = [-f_i/m_i, ||x_i'|| x_i'/m_i, sum f_i]   sampled: trapezoidal rule (or rectangle).
+        CH integrates f_o = (F_i - f_i)/m_i - g e3 (eq. 13, corrected), CY the drag regressor Y_i.
+        """
+        n, d = self.n, self.d
         nd = n * d
-        m = self.m[:, None]
-        Fm, fm, Ym, fsum = F / m, f / m, Yv / m, f.sum(axis=0)
+        li = self._n_int
+        rect, trap = self._rect, self._trap
+        np.multiply(F, self._inv_m, out=rect.reshape(n, d))
+        rect -= self._grav_nd
+        np.multiply(f, self._neg_inv_m, out=trap[:nd].reshape(n, d))
+        np.multiply(Yv, self._inv_m, out=trap[nd:2 * nd].reshape(n, d))
+        np.sum(f, axis=0, out=trap[2 * nd:])
         cum = self._cum
-        if self._prev is not None:
-            pFm, pfm, pYm, pfsum = self._prev
+        if self._k > 0:
             hp = self._h
-            # f_o = (F_i - f_i)/m_i - g e3 (eq. 13, corrected): F is held over each step,
-            # so its integral is exact as a rectangle sum; f and ||x'||x' are sampled.
-            if c.quadrature == "trapezoid":
-                f_int = 0.5 * hp * (pfm + fm)
-                Y_int = 0.5 * hp * (pYm + Ym)
-                fs_int = 0.5 * hp * (pfsum + fsum)
+            if self._trapezoid:
+                inc = self._prev_trap + trap
+                inc *= 0.5 * hp
             else:
-                f_int, Y_int, fs_int = hp * pfm, hp * pYm, hp * pfsum
-            cum[0:nd] += (hp * (pFm - self.grav) - f_int).ravel()
-            cum[nd:2 * nd] += Y_int.ravel()
-            cum[3 * nd:3 * nd + d] += fs_int
-        cum[2 * nd:3 * nd] = v.ravel()
-        cum[3 * nd + d:3 * nd + 2 * d] = v_c
+                inc = self._prev_trap * hp
+            cum[:li] += inc
+            cum[:nd] += hp * self._prev_rect
+        cum[li:li + nd] = v.ravel()
+        cum[li + nd:li + nd + d] = v_c
         cum[-1] = t
-        self._prev = (Fm, fm, Ym, fsum)
+        # the current samples become the previous ones (swap the buffers, no copies)
+        self._rect, self._prev_rect = self._prev_rect, rect
+        self._trap, self._prev_trap = self._prev_trap, trap
         ring = self._ring
-        slot = self._k % ring.shape[0]
-        ring[slot] = cum
+        ring[self._k % ring.shape[0]] = cum
         if self._k >= self._n_win:
-            old = ring[(self._k - self._n_win) % ring.shape[0]]
-            self._candidate(t, cum - old)
+            self._candidate(t, cum - ring[(self._k - self._n_win) % ring.shape[0]])
 
     def _candidate(self, t: float, w: np.ndarray) -> None:
-        """Offer the window [t - tau, t] to every history stack (singular-value maximisation)."""
+        """Offer the window [t - tau, t] to every history stack (singular-value maximisation).
+
+        A full stack takes the candidate in place of the stored point whose replacement
+        gives the largest lambda_min, if that is larger than the current one and the dwell
+        time has passed. Exact screens skip the eigenvalue work when no replacement can
+        raise lambda_min (see _screen_agents and the Rayleigh bound below); what they let
+        through is decided exactly as without them.
+        """
         c, n, d = self.config, self.n, self.d
         nd = n * d
         tau_w = w[-1]  # exact window length
-        H = w[0:nd].reshape(n, d)  # integral of f_o  (16)
         G = w[nd:2 * nd].reshape(n, d)  # integral of Y_i (diagonal)  (16)
-        P = w[2 * nd:3 * nd].reshape(n, d)  # x_i'(t) - x_i'(t - tau)    (16, corrected)
-        R = H - P  # = G theta_i
-        Pc = w[3 * nd:3 * nd + d]  # integral of sum f_i  (23)
-        dvc = w[3 * nd + d:3 * nd + 2 * d]
-        Gc = np.zeros((d + 1, d))  # G_{k,c}: transpose of the integral of Y_c (21, 23)
-        Gc[:d, :d] = tau_w * np.eye(d)
-        Gc[d, :] = dvc + tau_w * self.grav
+        Pc = w[2 * nd:2 * nd + d]  # integral of sum f_i  (23)
+        dvc = w[3 * nd + d:3 * nd + 2 * d]  # x_c'(t) - x_c'(t - tau)
         M = c.stack_size
+        due = c.dwell_time - 1e-9 * self._h
 
         # Agents: G diagonal, so script-G_i is diagonal and lambda_min is its smallest entry.
-        for i in range(n):
-            if self.stack_count[i] < M:
-                s = self.stack_count[i]
-                self.stack_count[i] += 1
-            elif t - self.stack_changed_at[i] >= c.dwell_time - 1e-9 * self._h:
-                trial = self.sum_GG[i][None, :] - self.stack_G[i] ** 2 + G[i] ** 2  # (M, d)
-                lam = trial.min(axis=1)
-                s = int(np.argmax(lam))
-                if not lam[s] > self.lambda_min[i]:
-                    continue
-            else:
-                continue
-            self.stack_G[i, s] = G[i]
-            self.stack_R[i, s] = R[i]
-            self.stack_changed_at[i] = t
-            self.sum_GG[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_G[i])
-            self.sum_GR[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_R[i])
-            self.lambda_min[i] = self.sum_GG[i].min()
-            self.lambda_max[i] = self.sum_GG[i].max()
+        if self._agents_filling:
+            todo = range(n)
+        else:
+            ready = (t - self.stack_changed_at) >= due
+            todo = np.flatnonzero(ready & self._screen_agents(G)) if ready.any() else ()
+        if len(todo):
+            R = w[0:nd].reshape(n, d) - w[2 * nd + d:3 * nd + d].reshape(n, d)  # H - P = G theta_i  (16, corrected)
+            for i in todo:
+                self._offer_agent(i, t, G, R, due)
+            self._agents_filling = bool((self.stack_count < M).any())
 
         if c.change_rel > 0 and self.cl_active:
-            self._detect_change(t, tau_w, Gc, Pc)
-        # Payload: script-G_c = sum G G^T is (d+1) x (d+1).
+            self._detect_change(t, tau_w, dvc, Pc)
+        # Payload: script-G_c = sum G G^T is (d+1) x (d+1); G_{k,c} = [tau I; (dv_c + g tau e3)^T].
+        a = dvc + tau_w * self.grav
         if self.stack_count_c < M:
             s = self.stack_count_c
             self.stack_count_c += 1
-        elif t - self.stack_changed_at_c >= c.dwell_time - 1e-9 * self._h:
+        elif t - self.stack_changed_at_c >= due:
+            v = self._v_min_c
+            gv = tau_w * v[:d] + v[d] * a  # G_c^T v
+            # Rayleigh bound: lambda_min(G - G_s G_s^T + G_c G_c^T) <= lambda_min(G) - |G_s^T v|^2 + |G_c^T v|^2,
+            # so if |G_c^T v|^2 is below every |G_s^T v|^2 (with a margin far above rounding) nothing improves.
+            if gv @ gv < self._min_q_c - 1e-10 * self.lambda_max_c:
+                return
+            Gc = self._payload_G(tau_w, a)
             GG = Gc @ Gc.T
             old = np.einsum("kab,kcb->kac", self.stack_Gc, self.stack_Gc)
             trial = self.sum_GcGc[None] - old + GG[None]
@@ -361,16 +394,69 @@ class CLController:
                 return
         else:
             return
-        self.stack_Gc[s] = Gc
+        self.stack_Gc[s] = self._payload_G(tau_w, a)
         self.stack_Pc[s] = Pc
         self.stack_changed_at_c = t
+        self._payload_stack_changed()
+
+    def _payload_G(self, tau_w: float, a: np.ndarray) -> np.ndarray:
+        d = self.d
+        Gc = np.zeros((d + 1, d))  # G_{k,c}: transpose of the integral of Y_c (21, 23)
+        Gc[:d, :d] = tau_w * np.eye(d)
+        Gc[d, :] = a
+        return Gc
+
+    def _payload_stack_changed(self) -> None:
+        """Recompute the payload stack's sums, spectrum and the constants derived from them."""
+        c = self.config
         self.sum_GcGc = np.einsum("kab,kcb->ac", self.stack_Gc, self.stack_Gc)
         self.sum_GcPc = np.einsum("kab,kb->a", self.stack_Gc, self.stack_Pc)
         ev = np.linalg.eigvalsh(self.sum_GcGc)
         self.lambda_min_c = max(float(ev[0]), 0.0)
         self.lambda_max_c = float(ev[-1])
+        if self.stack_count_c == c.stack_size:
+            v = np.linalg.eigh(self.sum_GcGc)[1][:, 0]
+            q = np.einsum("kab,a->kb", self.stack_Gc, v)
+            self._v_min_c = v
+            self._min_q_c = float((q * q).sum(axis=1).min())
+        self._cache_payload_rates()
 
-    def _detect_change(self, t: float, tau_w: float, Gc: np.ndarray, Pc: np.ndarray) -> None:
+    def _screen_agents(self, G: np.ndarray) -> np.ndarray:
+        """Agents for which replacing some stored point might raise lambda_min.
+
+        lambda_min = script-G_{j*} for j* the weakest axis. Replacing point s changes it by
+        G_{j*}^2 - G_{s,j*}^2, so unless the candidate's G_{j*}^2 exceeds the smallest stored
+        one, no replacement can raise lambda_min (a relative margin of 1e-12 keeps rounding out).
+        """
+        g2 = G[self._arange_n, self._j_star]
+        return g2 * g2 > self._min_g2 * (1.0 - 1e-12)
+
+    def _offer_agent(self, i: int, t: float, G: np.ndarray, R: np.ndarray, due: float) -> None:
+        M = self.config.stack_size
+        if self.stack_count[i] < M:
+            s = self.stack_count[i]
+            self.stack_count[i] += 1
+        elif t - self.stack_changed_at[i] >= due:
+            trial = self.sum_GG[i][None, :] - self.stack_G[i] ** 2 + G[i] ** 2  # (M, d)
+            lam = trial.min(axis=1)
+            s = int(np.argmax(lam))
+            if not lam[s] > self.lambda_min[i]:
+                return
+        else:
+            return
+        self.stack_G[i, s] = G[i]
+        self.stack_R[i, s] = R[i]
+        self.stack_changed_at[i] = t
+        self.sum_GG[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_G[i])
+        self.sum_GR[i] = np.einsum("kj,kj->j", self.stack_G[i], self.stack_R[i])
+        self.lambda_min[i] = self.sum_GG[i].min()
+        self.lambda_max[i] = self.sum_GG[i].max()
+        j = int(np.argmin(self.sum_GG[i]))
+        self._j_star[i] = j
+        self._min_g2[i] = float((self.stack_G[i, :self.stack_count[i], j] ** 2).min())
+        self._cache_agent_rates()
+
+    def _detect_change(self, t: float, tau_w: float, dvc: np.ndarray, Pc: np.ndarray) -> None:
         """Empty the payload stack when new windows keep contradicting theta_hat_c.
 
         Mismatch: the mean force residual |P_c - G_c^T theta_hat_c| / tau of the newest window.
@@ -379,8 +465,17 @@ class CLController:
         initial convergence never triggers it; it disarms when it fires.
         """
         c = self.config
-        mismatch = float(np.linalg.norm(Pc - Gc.T @ self.theta_c_hat)) / tau_w
-        threshold = c.change_rel * float(np.linalg.norm(Pc)) / tau_w + c.change_abs
+        d = self.d
+        th = self.theta_c_hat.tolist()
+        pc, dv, gr = Pc.tolist(), dvc.tolist(), self.grav.tolist()
+        mass = th[d]
+        r2 = p2 = 0.0
+        for j in range(d):  # P_c - G_c^T theta_hat_c, one axis at a time
+            r = pc[j] - tau_w * th[j] - mass * (dv[j] + tau_w * gr[j])
+            r2 += r * r
+            p2 += pc[j] * pc[j]
+        mismatch = math.sqrt(r2) / tau_w
+        threshold = c.change_rel * math.sqrt(p2) / tau_w + c.change_abs
         eps = 1e-9 * self._h
         if not self.change_armed:
             if mismatch < 0.5 * threshold:
@@ -400,47 +495,56 @@ class CLController:
             self.stack_count_c = 0
             self.stack_Gc[:] = 0.0
             self.stack_Pc[:] = 0.0
-            self.sum_GcGc[:] = 0.0
-            self.sum_GcPc[:] = 0.0
-            self.lambda_min_c = self.lambda_max_c = 0.0
             self.stack_changed_at_c = -np.inf
+            self._payload_stack_changed()
             self.stack_purges += 1
             self.change_armed = False
             self._consistent_since = self._mismatch_since = None
 
     # ---------------------------------------------------- estimator update
+    def _cache_agent_rates(self) -> None:
+        """Terms of (19), (20) that change only with the stacks (same operations, same bits)."""
+        c = self.config
+        rate = (c.k_agent / (1.0 + c.alpha_agent * self.lambda_max))[:, None] * self.sum_GG
+        self._gi_rate = self._c1_agent * rate
+        self._kh_GR = self._kh_agent * self.sum_GR
+        self._kh_GG = self._kh_agent * self.sum_GG
+
+    def _cache_payload_rates(self) -> None:
+        c = self.config
+        scale = self._c1_payload * c.k_payload / (1.0 + c.alpha_payload * self.lambda_max_c)
+        self._gic_rate = scale * self.sum_GcGc
+        self._gic_lower_rate = scale * self.lambda_min_c
+        self._kh_GcPc = self._kh_payload * self.sum_GcPc
+        self._kh_GcGc = self._kh_payload * self.sum_GcGc
+
     def _update_estimates(self, h: float, v, speed, xi) -> None:
         """Integrate (14), (19), (20) and (22), (24), (25) over [t, t + h]."""
-        c, n, d = self.config, self.n, self.d
-        floor = 1.0 / c.gamma_max
+        floor = self._gamma_floor
         active = self.cl_active
 
         # Agents. d(Gamma^-1)/dt = -beta Gamma^-1 + k script-G / (1 + alpha ||script-G||)  (20),
         # integrated exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max.
-        e = math.exp(-c.beta_agent * h)
-        gi = self.gamma_inv * e
+        gi = self.gamma_inv * self._e_agent
         if active:
-            rate = (c.k_agent / (1.0 + c.alpha_agent * self.lambda_max))[:, None] * self.sum_GG
-            gi += ((1.0 - e) / c.beta_agent) * rate
+            gi += self._gi_rate
         np.maximum(gi, floor, out=gi)
         self.gamma_inv = gi
         Phi = speed[:, None] * xi * v  # (15), with xi_i (not xi_1) in the first entry
         # (14) + (19), linearly implicit in theta_hat so the stiff CL term cannot overshoot:
         # Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
         if active:
-            kh = c.k_agent * h
-            self.theta_hat = (gi * self.theta_hat - h * c.mu_agent * Phi + kh * self.sum_GR) / (gi + kh * self.sum_GG)
+            self.theta_hat = (gi * self.theta_hat - self._hmu_agent * Phi + self._kh_GR) / (gi + self._kh_GG)
         else:
-            self.theta_hat = self.theta_hat - h * c.mu_agent * Phi / gi
+            self.theta_hat = self.theta_hat - self._hmu_agent * Phi / gi
 
         # Payload, the same in matrix form: (22), (24), (25).
-        e = math.exp(-c.beta_payload * h)
+        e = self._e_payload
         gic = self.gamma_inv_c * e
         lower = self._gic_lower * e
         if active:
-            scale = ((1.0 - e) / c.beta_payload) * c.k_payload / (1.0 + c.alpha_payload * self.lambda_max_c)
-            gic += scale * self.sum_GcGc
-            lower += scale * self.lambda_min_c
+            gic += self._gic_rate
+            lower += self._gic_lower_rate
         if lower < floor:  # the bound is loose: look at the real spectrum, clip it if needed
             w, V = np.linalg.eigh(gic)
             if w[0] < floor:
@@ -449,14 +553,13 @@ class CLController:
             lower = float(w[0])
         self.gamma_inv_c = gic
         self._gic_lower = lower
-        Phi_c = self.Y_f.T @ xi.sum(axis=0) / n  # (22): (1/N) Y_f^T sum xi_i
-        rhs = gic @ self.theta_c_hat - h * c.mu_payload * Phi_c
+        Phi_c = self.Y_f.T @ xi.sum(axis=0) / self.n  # (22): (1/N) Y_f^T sum xi_i
+        rhs = gic @ self.theta_c_hat - self._hmu_payload * Phi_c
         A = gic
         if active:
-            kh = c.k_payload * h
-            rhs = rhs + kh * self.sum_GcPc
-            A = gic + kh * self.sum_GcGc
-        self.theta_c_hat = np.linalg.solve(A, rhs)
+            rhs = rhs + self._kh_GcPc
+            A = gic + self._kh_GcGc
+        self.theta_c_hat = _spd_solve(A, rhs)
 
     # ----------------------------------------------------------- accessors
     @property
@@ -467,6 +570,44 @@ class CLController:
     @property
     def gamma_payload(self) -> np.ndarray:
         return np.linalg.inv(self.gamma_inv_c)
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve A x = b for a small symmetric positive-definite A (Cholesky, in Python floats).
+
+    np.linalg.solve has a fixed cost of several microseconds that dominates at 3x3 or 4x4;
+    this is a few hundred float operations. A is Gamma_c^-1 + h k script-G_c: SPD by
+    construction (Gamma_c^-1 is floored at 1/gamma_max).
+    """
+    a = A.tolist()
+    x = b.tolist()
+    n = len(x)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Li = L[i]
+        for j in range(i + 1):
+            Lj = L[j]
+            acc = a[i][j]
+            for k in range(j):
+                acc -= Li[k] * Lj[k]
+            if i == j:
+                if not acc > 0.0:
+                    return np.linalg.solve(A, b)  # not SPD after all (cannot happen): let LAPACK say why
+                Li[i] = math.sqrt(acc)
+            else:
+                Li[j] = acc / Lj[j]
+    for i in range(n):  # L y = b
+        acc = x[i]
+        Li = L[i]
+        for k in range(i):
+            acc -= Li[k] * x[k]
+        x[i] = acc / Li[i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= L[k][i] * x[k]
+        x[i] = acc / L[i][i]
+    return np.array(x)
 
 
 def _first_bad(u: np.ndarray, n: int) -> str:

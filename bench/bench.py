@@ -1,0 +1,230 @@
+"""coopcl benchmark: `make bench` (or `python bench/bench.py [--quick]`).
+
+Measures, in one run so that the ratios are comparable on a shared machine:
+
+- the whole co-simulation of paper example 1 (N = 2, h = 1 ms, 20 s) through the FMU
+  and with the controller in-process: wall time, real-time factor, µs per step;
+- the split of a step: plant (PyBullet world + springs + drag), controller core
+  (numpy), FMU boundary (fmi2SetReal + fmi2DoStep + fmi2GetReal, less the core it
+  runs), logging; each timed in its own replay loop on the inputs of a recorded
+  run, so the numbers are of the real code and not of a timer inside the loop;
+- the bare PyBullet loop with the same bodies (read the states, apply forces, step,
+  through PyBullet's Python API and nothing else), the physics limit;
+- the same for N = 4, 8, 16, 32 agents (agents evenly around the payload);
+- peak RSS of a 20-s and a 600-s run, each in a fresh process.
+
+Every figure is the median of ``--repeat`` repetitions.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from controller_fmu.build import cached_fmu  # noqa: E402
+from controller_fmu.core import CLController  # noqa: E402
+from orchestrator.controllers import FmuController  # noqa: E402
+from orchestrator.logger import CsvLog  # noqa: E402
+from orchestrator.master import controller_config, log_columns, plant_config, run_scenario  # noqa: E402
+from orchestrator.scenario import load_scenario  # noqa: E402
+from plant.world import PointMassPlant, pybullet  # noqa: E402
+
+
+def scenario(n: int, duration: float) -> dict:
+    scn = load_scenario("paper-example-1")
+    scn["duration"] = duration
+    if n != 2:
+        r = 0.15
+        scn["agents"] = [{"mass": 0.75, "attach": [r * math.cos(2 * math.pi * i / n), r * math.sin(2 * math.pi * i / n),
+                                                   0.0], "drag": [0.2061] * 3} for i in range(n)]
+    return scn
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def record_inputs(scn: dict, tmp: Path):
+    """Run once in-process, logging every step: the replay material."""
+    scn = dict(scn)
+    run_scenario(scn, tmp / "rec", controller="inprocess", log_every_step=True)
+    data = np.loadtxt(tmp / "rec" / "log.csv", delimiter=",", skiprows=1)
+    n = len(scn["agents"])
+    n_in = 3 + 9 * n + 3
+    n_out = 9 * n + 4 + n + 2
+    return data, data[:, 1:1 + n_in], data[:, 1 + n_in:1 + n_in + n_out]
+
+
+def bench_plant(scn, F_rec) -> float:
+    plant = PointMassPlant(plant_config(scn))
+    n = len(scn["agents"])
+    steps = len(F_rec) - 1
+
+    def loop():
+        for k in range(steps):
+            plant.contact_forces()  # what the master reads for the measurements
+            plant.advance(F_rec[k])
+    dt = timed(loop)
+    plant.close()
+    return dt / steps
+
+
+def bench_bare_pybullet(scn, steps: int) -> float:
+    """The physics limit: the same bodies, states read and forces applied through the Python API only."""
+    cfg = plant_config(scn)
+    c = pybullet.connect(pybullet.DIRECT)
+    pybullet.setGravity(0, 0, -9.81, physicsClientId=c)
+    pybullet.setTimeStep(cfg.dt, physicsClientId=c)
+    bodies = []
+    for m, pos in [(cfg.payload_mass, cfg.payload_position)] + [(float(m), cfg.payload_position + r)
+                                                               for m, r in zip(cfg.agent_mass, cfg.attach)]:
+        b = pybullet.createMultiBody(baseMass=m, basePosition=list(map(float, pos)), physicsClientId=c)
+        pybullet.changeDynamics(b, -1, linearDamping=0, angularDamping=0, physicsClientId=c)
+        bodies.append(b)
+    force = [0.0, 0.0, 9.81 * 0.75]
+    wf = pybullet.WORLD_FRAME
+
+    def loop():
+        for _ in range(steps):
+            for b in bodies:
+                pos, _ = pybullet.getBasePositionAndOrientation(b, physicsClientId=c)
+                pybullet.getBaseVelocity(b, physicsClientId=c)
+                pybullet.applyExternalForce(b, -1, force, pos, wf, physicsClientId=c)
+            pybullet.stepSimulation(physicsClientId=c)
+    dt = timed(loop)
+    pybullet.disconnect(c)
+    return dt / steps
+
+
+def bench_core(scn, U) -> float:
+    ctl = CLController(controller_config(scn))
+    h = scn["step"]
+
+    def loop():
+        for k in range(len(U)):
+            ctl.step(k * h, h, U[k])
+    return timed(loop) / len(U)
+
+
+def bench_fmu(scn, U, fmu) -> float:
+    ctl = FmuController(fmu, controller_config(scn))
+    h = scn["step"]
+
+    def loop():
+        for k in range(len(U)):
+            ctl.step(k * h, h, U[k])
+    dt = timed(loop)
+    ctl.close()
+    return dt / len(U)
+
+
+def bench_log(scn, data, tmp: Path) -> float:
+    every = int(round(scn["log_interval"] / scn["step"]))
+    rows = data[::every]
+    log = CsvLog(tmp / "bench_log.csv", log_columns(len(scn["agents"])))
+
+    def loop():
+        for r in rows:
+            log.append(r)
+        log.close()
+    return timed(loop) / len(data)
+
+
+def bench_full(scn, tmp: Path, controller: str) -> float:
+    res = run_scenario(scn, tmp / f"full_{controller}", controller=controller)
+    assert res.status == "completed", res.message
+    return res.summary["wall_time_s"]
+
+
+def peak_rss(duration: float) -> float:
+    """MiB, a fresh process running paper example 1 for `duration` s through the FMU."""
+    code = (
+        "import resource, sys, tempfile\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from orchestrator.scenario import load_scenario\n"
+        "from orchestrator.master import run_scenario\n"
+        "scn = load_scenario('paper-example-1')\n"
+        f"scn['duration'] = {duration!r}\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        "    run_scenario(scn, d)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--agents", default="2,4,8,16,32")
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of the full runs")
+    ap.add_argument("--quick", action="store_true", help="2 s runs, N = 2 and 32 only, one repetition, no RSS")
+    ap.add_argument("--json", help="also write the figures here")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.repeat, args.agents, args.duration = 1, "2,32", 2.0
+    med = statistics.median
+    rows = []
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        for n in [int(x) for x in args.agents.split(",")]:
+            scn = scenario(n, args.duration)
+            fmu = cached_fmu(n)
+            steps = int(round(scn["duration"] / scn["step"]))
+            data, U, Y = record_inputs(scn, tmp)
+            F = Y[:, :9 * n].reshape(len(Y), n, 3, 3)[:, :, 0]
+            r = {"N": n, "steps": steps}
+            r["full_fmu_s"] = med([bench_full(scn, tmp, "fmu") for _ in range(args.repeat)])
+            r["full_inprocess_s"] = med([bench_full(scn, tmp, "inprocess") for _ in range(args.repeat)])
+            r["plant_us"] = 1e6 * med([bench_plant(scn, F) for _ in range(args.repeat)])
+            r["bare_pybullet_us"] = 1e6 * med([bench_bare_pybullet(scn, steps) for _ in range(args.repeat)])
+            r["core_us"] = 1e6 * med([bench_core(scn, U) for _ in range(args.repeat)])
+            r["fmu_us"] = 1e6 * med([bench_fmu(scn, U, fmu) for _ in range(args.repeat)])
+            r["log_us"] = 1e6 * med([bench_log(scn, data, tmp) for _ in range(args.repeat)])
+            r["step_us"] = 1e6 * r["full_fmu_s"] / (steps + 1)
+            r["rtf"] = scn["duration"] / r["full_fmu_s"]
+            r["boundary_us"] = r["fmu_us"] - r["core_us"]
+            rows.append(r)
+            print(f"N={n:3d}: {r['full_fmu_s']:.3f} s wall for {scn['duration']:g} s ({r['rtf']:.1f}x real time), "
+                  f"{r['step_us']:.1f} us/step", flush=True)
+        rss = {}
+        if not args.quick:
+            rss = {"20 s": peak_rss(20.0), "600 s": peak_rss(600.0)}
+    print()
+    print("| N | wall [s] | RTF | µs/step | plant | core | FMU boundary | log | other | in-process wall [s] "
+          "| bare PyBullet µs/step | co-sim / bare | µs per agent-step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        other = r["step_us"] - r["plant_us"] - r["core_us"] - r["boundary_us"] - r["log_us"]
+        print(f"| {r['N']} | {r['full_fmu_s']:.3f} | {r['rtf']:.1f} | {r['step_us']:.1f} | {r['plant_us']:.1f} | "
+              f"{r['core_us']:.1f} | {r['boundary_us']:.1f} ({100 * r['boundary_us'] / r['step_us']:.0f} %) | "
+              f"{r['log_us']:.2f} | {other:.1f} | {r['full_inprocess_s']:.3f} | {r['bare_pybullet_us']:.1f} | "
+              f"{r['step_us'] / r['bare_pybullet_us']:.2f} | {r['step_us'] / r['N']:.2f} |")
+    by_n = {r["N"]: r for r in rows}
+    if 4 in by_n and 32 in by_n:
+        print(f"\nscaling: µs per agent-step at N = 32 / at N = 4 = "
+              f"{(by_n[32]['step_us'] / 32) / (by_n[4]['step_us'] / 4):.2f}")
+    if rss:
+        print(f"peak RSS: 20 s run {rss['20 s']:.0f} MiB, 600 s run {rss['600 s']:.0f} MiB "
+              f"(ratio {rss['600 s'] / rss['20 s']:.2f})")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "rss_mib": rss}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
