@@ -1,0 +1,169 @@
+"""The quadrotor plant: rotor model, mixer, attitude loop, PyBullet forces, saturation, scenario keys."""
+import numpy as np
+import pytest
+
+from plant.flight import (FlightController, QuadrotorParams, attitude_error, desired_attitude, euler_zyx,
+                          mixer_matrix, rotor_positions)
+from plant.quadrotor import QuadrotorPlant, QuadrotorPlantConfig, extra_columns
+
+G = 9.81
+
+
+def make(n=1, quad=None, gravity=G, k=1e-9, h=1e-3, substeps=1, payload_mass=1.0, F_d=(0.0, 0.0, -9.81),
+         rotation="locked"):
+    """Quadrotors on springs so soft that they fly alone; by default the payload floats (F_d = -M g)."""
+    attach = np.array([[0.0, 0.15 * (1 - 2 * (i % 2)), 0.0] for i in range(n)])
+    return QuadrotorPlant(QuadrotorPlantConfig(
+        agent_mass=np.full(n, 0.75), attach=attach, drag=np.zeros((n, 3)), payload_mass=payload_mass,
+        disturbance=np.array(F_d, dtype=float) * payload_mass, payload_position=np.array([0.0, 0.0, 1.0]),
+        stiffness=k, gravity=gravity, dt=h, substeps=substeps, quad=quad or QuadrotorParams(),
+        payload_rotation=rotation))
+
+
+# ------------------------------------------------------------------ rotor model and mixer
+def test_rotor_layout_and_mixer_match_hand_derivation():
+    p = QuadrotorParams(arm_length=0.2, k_f=1e-5, k_m=2e-7)
+    s = 0.2 / np.sqrt(2)
+    np.testing.assert_allclose(rotor_positions(0.2), [[s, s, 0], [-s, s, 0], [-s, -s, 0], [s, -s, 0]], atol=1e-15)
+    # T = k_f sum w_j; M_x = sum y_j T_j; M_y = -sum x_j T_j; M_z = k_m sum sigma_j w_j, sigma = (+, -, +, -)
+    kf, km = 1e-5, 2e-7
+    A = np.array([[kf, kf, kf, kf],
+                  [kf * s, kf * s, -kf * s, -kf * s],
+                  [-kf * s, kf * s, kf * s, -kf * s],
+                  [km, -km, km, -km]])
+    np.testing.assert_allclose(mixer_matrix(p), A, rtol=1e-14)
+    # Its inverse, by hand: w_j = (T/k_f + a_j M_x/(k_f s) + b_j M_y/(k_f s) + sigma_j M_z/k_m) / 4
+    a, b, sig = np.array([1, 1, -1, -1]), np.array([-1, 1, 1, -1]), np.array([1, -1, 1, -1])
+    A_inv = 0.25 * np.stack([np.full(4, 1 / kf), a / (kf * s), b / (kf * s), sig / km], axis=1)
+    np.testing.assert_allclose(np.linalg.inv(mixer_matrix(p)), A_inv, rtol=1e-12)
+    fc = FlightController(p, yaw=np.zeros(1))
+    T, M = 20.0, np.array([[0.1, -0.2, 0.01]])
+    w, sat = fc.mix(np.array([T]), M)
+    assert not sat[0]
+    np.testing.assert_allclose(w[0], A_inv @ np.array([T, *M[0]]), rtol=1e-12)
+
+
+def test_rotor_thrust_and_yaw_torque():
+    p = QuadrotorParams()
+    fc = FlightController(p, yaw=np.zeros(1))
+    w0, dw = 600.0, 20.0
+    omega = np.array([[w0 + dw, w0, w0, w0]])  # rotor 1: front left, spins with sigma = +1
+    T, M = fc.wrench(omega)
+    extra = p.k_f * ((w0 + dw) ** 2 - w0 ** 2)
+    s = p.arm_length / np.sqrt(2)
+    assert T[0] == pytest.approx(4 * p.k_f * w0 ** 2 + extra, rel=1e-14)
+    np.testing.assert_allclose(M[0], [s * extra, -s * extra, p.k_m / p.k_f * extra], rtol=1e-12)
+
+
+def test_mixer_saturation_keeps_attitude_and_clips_thrust():
+    p = QuadrotorParams()
+    fc = FlightController(p, yaw=np.zeros(2))
+    T_max = 4 * p.k_f * p.omega_max ** 2
+    M = np.array([[0.05, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    w, sat = fc.mix(np.array([2 * T_max, 0.5 * T_max]), M)
+    assert sat.tolist() == [True, False]
+    assert w.max() <= p.omega_max ** 2 + 1e-6 and w.min() >= p.omega_min ** 2 - 1e-6
+    T, M_out = fc.wrench(np.sqrt(w))
+    np.testing.assert_allclose(M_out[0], M[0], rtol=1e-9, atol=1e-12)  # the torque survives ...
+    assert T[0] < T_max  # ... the thrust gives way
+    w, sat = fc.mix(np.array([0.5 * T_max]), np.array([[50.0, 0.0, 0.0]]))  # more torque than exists
+    assert sat[0] and np.all(w >= p.omega_min ** 2 - 1e-6) and np.all(w <= p.omega_max ** 2 + 1e-6)
+
+
+# ------------------------------------------------------------------ attitude geometry
+def test_attitude_error_and_desired_attitude():
+    th = 0.01
+    Rx = np.array([[1, 0, 0], [0, np.cos(th), -np.sin(th)], [0, np.sin(th), np.cos(th)]])[None]
+    np.testing.assert_allclose(attitude_error(Rx, np.eye(3)[None]), [[np.sin(th), 0, 0]], atol=1e-15)
+    np.testing.assert_allclose(attitude_error(Rx, Rx), 0.0, atol=1e-15)
+    F = np.array([[3.0, -1.0, 7.0]])
+    R_d = desired_attitude(F, np.array([0.3]))
+    np.testing.assert_allclose(R_d[0].T @ R_d[0], np.eye(3), atol=1e-14)
+    np.testing.assert_allclose(R_d[0][:, 2], F[0] / np.linalg.norm(F), rtol=1e-14)
+    b1 = R_d[0][:, 0]
+    assert np.arctan2(b1[1], b1[0]) == pytest.approx(0.3, abs=0.1)  # heading held (b1 tilted with b3)
+    assert euler_zyx(np.eye(3)[None]).tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_attitude_loop_tracks_a_held_tilt_without_saturating():
+    plant = make()
+    tilt = 0.2
+    F = np.array([[0.75 * G * np.tan(tilt), 0.0, 0.75 * G]])
+    pitch = []
+    for _ in range(1000):
+        plant.advance(F)
+        pitch.append(euler_zyx(plant.R)[0, 1])
+    pitch = np.array(pitch)
+    assert pitch[-1] == pytest.approx(tilt, abs=1e-5)  # b3 along F
+    assert pitch.max() < 1.05 * tilt  # zeta = 0.8: little overshoot
+    assert np.argmax(pitch > 0.9 * tilt) < 200  # 90 % within 0.2 s
+    roll, _, yaw = euler_zyx(plant.R)[0]
+    assert abs(roll) < 1e-9 and abs(yaw) < 1e-9  # yaw held
+    assert plant.saturation()["first_step"] == [None]
+    plant.close()
+
+
+# ------------------------------------------------------------------ PyBullet: forces, damping
+def test_rotor_wrench_reaches_pybullet_as_computed():
+    """One substep, tilted command: dv = h (T b3 - m g e3)/m and dW = h J^-1 M with the rotors' own T, M."""
+    quad = QuadrotorParams(motor_time_constant=0.0)
+    plant = make(quad=quad, h=1e-3)
+    F = np.array([[1.0, -0.5, 0.75 * G + 0.3]])
+    plant.advance(F)
+    T, M = plant.fc.wrench(plant.omega)
+    np.testing.assert_allclose(plant.vel[0], 1e-3 * (T[0] * np.array([0, 0, 1.0]) - [0, 0, 0.75 * G]) / 0.75,
+                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(plant.W[0], 1e-3 * M[0] / np.array(quad.inertia), rtol=1e-6, atol=1e-12)
+    assert np.linalg.norm(M[0]) > 0.1
+    plant.close()
+
+
+def test_pybullet_damping_is_zero_and_inertia_set():
+    plant = make(n=2)
+    for b, info in zip(plant.bodies, plant.dynamics_info()):
+        assert info[0] > 0
+    for info in plant.dynamics_info()[:2]:
+        np.testing.assert_allclose(info[2], QuadrotorParams().inertia)
+    pb = plant._pb
+    for b in plant.bodies:
+        dyn = pb.getDynamicsInfo(b, -1)
+        assert dyn[0] > 0
+    # Behaviour: a free body coasting in zero gravity keeps its momentum (no rotor thrust at all needed:
+    # apply nothing, step PyBullet directly).
+    pb.setGravity(0, 0, 0)
+    pb.resetBaseVelocity(plant.agents[0], [2.0, -1.0, 0.5], [0.0, 0.0, 0.7])
+    for _ in range(1000):
+        pb.stepSimulation()
+    lin, ang = pb.getBaseVelocity(plant.agents[0])
+    np.testing.assert_allclose(lin, [2.0, -1.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(ang, [0.0, 0.0, 0.7], atol=1e-12)
+    plant.close()
+
+
+def test_hover_holds_and_extras_have_their_columns():
+    plant = make(n=2)
+    F = np.array([[0.0, 0.0, 0.75 * G]] * 2)
+    for _ in range(500):
+        plant.advance(F)
+    np.testing.assert_allclose(plant.vel[:2], 0.0, atol=1e-9)
+    ex = plant.extras()
+    assert len(ex) == len(extra_columns(2)) == 2 * 9 + 3
+    w_hover = np.sqrt(0.75 * G / (4 * QuadrotorParams().k_f))
+    np.testing.assert_allclose(ex[3:7], w_hover, rtol=1e-9)
+    assert ex[7] == pytest.approx(0.75 * G, rel=1e-9) and ex[8] == 0.0
+    assert set(plant.measure()) == {"pos", "vel", "f", "payload_vel"}
+    plant.close()
+
+
+def test_free_payload_turns_under_an_offset_force_and_locked_does_not():
+    for rotation in ("locked", "free"):
+        plant = make(n=1, k=2.5e4, payload_mass=1.5, rotation=rotation)
+        F = np.array([[0.0, 0.0, 0.75 * G + 2.0]])  # pulls up at r_1 = [0, 0.15, 0]: a torque about x
+        for _ in range(200):
+            plant.advance(F)
+        roll = euler_zyx(plant.R)[1, 0]
+        if rotation == "locked":
+            assert roll == 0.0
+        else:
+            assert roll > 1e-3
+        plant.close()
