@@ -9,9 +9,10 @@ that rotors exist.
 Per quadrotor, at every physics substep (all vectors world frame unless "body"):
 
     T       = F_i . R e3                         thrust magnitude (the part of F_i the rotors can give now)
-    b3_d    = F_i / |F_i|,  yaw held at psi_0     desired attitude R_d = [b1_d, b2_d, b3_d]
+    b3_d    = F_i / |F_i|,  Z-Y-X yaw held at 0   desired attitude R_d = [b1_d, b2_d, b3_d]
     e_R     = 1/2 vee(R_d^T R - R^T R_d)          attitude error, body frame (Lee, Leok, McClamroch 2010)
-    M       = -k_R e_R - k_W W + W x J W          body torque, W the body angular velocity (W_d = 0)
+    M       = -k_R e_R - k_W W + W x J W          body torque, W the body angular velocity (W_d = 0:
+                                                  no rate feed-forward; see docs/decisions.md)
     [T, M]  = A w,  w_j = omega_j^2               mixer (rotor model below), inverted with saturation
 
 Gains are set by a natural frequency and damping ratio per axis:
@@ -57,10 +58,10 @@ class QuadrotorParams:
     inertia: list[float] = field(default_factory=lambda: [0.0075, 0.0075, 0.013])  # J diagonal, kg m^2
     k_f: float = 1.0e-5  # thrust coefficient, N/(rad/s)^2
     k_m: float = 2.0e-7  # drag-torque coefficient, N m/(rad/s)^2
-    motor_time_constant: float = 0.015  # tau_m of the first-order rotor-speed lag, s (0: none)
+    motor_time_constant: float = 0.0075  # tau_m of the first-order rotor-speed lag, s (0: none)
     omega_min: float = 100.0  # idle rotor speed, rad/s
     omega_max: float = 900.0  # maximum rotor speed, rad/s
-    attitude_frequency: list[float] = field(default_factory=lambda: [25.0, 25.0, 8.0])  # wn roll, pitch, yaw, rad/s
+    attitude_frequency: list[float] = field(default_factory=lambda: [50.0, 50.0, 16.0])  # wn roll, pitch, yaw, rad/s
     attitude_damping: float = 0.8  # zeta of every axis
     attach_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # contact point in the body frame, m
 
@@ -104,9 +105,11 @@ def desired_attitude(F: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """R_d (N, 3, 3) with b3_d along F (N, 3) and heading yaw (N,) held (rad)."""
     nF = np.linalg.norm(F, axis=1, keepdims=True)
     b3 = np.where(nF > 1e-9, F / np.where(nF > 1e-9, nF, 1.0), np.array([0.0, 0.0, 1.0]))
-    b1c = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
-    b2 = _unit(np.cross(b3, b1c))
-    b1 = np.cross(b2, b3)
+    # b1_d normal to b2_c = (-sin yaw, cos yaw, 0): then R_d = Rz(yaw) Ry(pitch) Rx(roll) exactly,
+    # so the logged (Z-Y-X) yaw stays at the held value however the vehicle tilts.
+    b2c = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=1)
+    b1 = _unit(np.cross(b2c, b3))
+    b2 = np.cross(b3, b1)
     return np.stack([b1, b2, b3], axis=2)  # columns b1, b2, b3
 
 

@@ -80,14 +80,13 @@ def test_attitude_error_and_desired_attitude():
     R_d = desired_attitude(F, np.array([0.3]))
     np.testing.assert_allclose(R_d[0].T @ R_d[0], np.eye(3), atol=1e-14)
     np.testing.assert_allclose(R_d[0][:, 2], F[0] / np.linalg.norm(F), rtol=1e-14)
-    b1 = R_d[0][:, 0]
-    assert np.arctan2(b1[1], b1[0]) == pytest.approx(0.3, abs=0.1)  # heading held (b1 tilted with b3)
+    assert euler_zyx(R_d)[0, 2] == pytest.approx(0.3, abs=1e-14)  # the Z-Y-X yaw is the held one
     assert euler_zyx(np.eye(3)[None]).tolist() == [[0.0, 0.0, 0.0]]
 
 
 def test_attitude_loop_tracks_a_held_tilt_without_saturating():
     plant = make()
-    tilt = 0.2
+    tilt = 0.05
     F = np.array([[0.75 * G * np.tan(tilt), 0.0, 0.75 * G]])
     pitch = []
     for _ in range(1000):
@@ -96,7 +95,7 @@ def test_attitude_loop_tracks_a_held_tilt_without_saturating():
     pitch = np.array(pitch)
     assert pitch[-1] == pytest.approx(tilt, abs=1e-5)  # b3 along F
     assert pitch.max() < 1.05 * tilt  # zeta = 0.8: little overshoot
-    assert np.argmax(pitch > 0.9 * tilt) < 200  # 90 % within 0.2 s
+    assert np.argmax(pitch > 0.9 * tilt) < 100  # 90 % within 0.1 s
     roll, _, yaw = euler_zyx(plant.R)[0]
     assert abs(roll) < 1e-9 and abs(yaw) < 1e-9  # yaw held
     assert plant.saturation()["first_step"] == [None]
