@@ -12,6 +12,7 @@ The master owns time; the plant and controller never advance a clock of their ow
 """
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -19,6 +20,7 @@ import platform
 import signal
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +35,12 @@ from .profiles import make_profile
 from .scenario import dumps_toml
 from .summary import summarise
 
-__all__ = ["RunResult", "run_scenario", "controller_config", "plant_config", "log_columns"]
+__all__ = ["RunResult", "run_scenario", "controller_config", "plant_config", "make_plant", "log_columns",
+           "SaturationWarning"]
+
+
+class SaturationWarning(UserWarning):
+    """The rotors could not give what the flight controller asked for during a run."""
 
 
 @dataclass
@@ -81,12 +88,32 @@ def plant_config(scn: dict) -> PlantConfig:
     )
 
 
-def log_columns(n: int) -> list[str]:
+def make_plant(scn: dict):
+    """The plant of ``plant.vehicle``: point agents (eq. 8) or rigid quadrotors (Section V(a))."""
+    cfg = plant_config(scn)
+    if scn["plant"]["vehicle"] == "point":
+        return PointMassPlant(cfg)
+    from plant.flight import QuadrotorParams
+    from plant.quadrotor import QuadrotorPlant, QuadrotorPlantConfig
+
+    q = scn["quadrotor"]
+    return QuadrotorPlant(QuadrotorPlantConfig(
+        **vars(cfg), quad=QuadrotorParams(**{k: copy.deepcopy(v) for k, v in q.items()}),
+        payload_rotation=scn["payload"]["rotation"], payload_inertia=np.array(scn["payload"]["inertia"])))
+
+
+def log_columns(n: int, vehicle: str = "point") -> list[str]:
+    """``time``, the FMU's inputs and outputs, plant truth, then the vehicle's extras (quadrotor)."""
     ins, outs = signal_names(n)
     truth = [f"payload.pos.{c}" for c in "xyz"]
     for i in range(1, n + 1):
         truth += [f"agent[{i}].z.{c}" for c in "xyz"]
-    return ["time", *ins, *outs, *truth]
+    extra = []
+    if vehicle == "quadrotor":
+        from plant.quadrotor import extra_columns
+
+        extra = extra_columns(n)
+    return ["time", *ins, *outs, *truth, *extra]
 
 
 class _Stop(Exception):
@@ -118,17 +145,19 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
         }, indent=2) + "\n")
     else:
         ctrl = InProcessController(cfg)
-    plant = PointMassPlant(plant_config(scn))
+    plant = make_plant(scn)
     vd_of = make_profile(scn["desired_velocity"])
 
     n_in = 3 + 9 * n
     u = np.zeros(n_in + 3)
-    columns = log_columns(n)
+    columns = log_columns(n, scn["plant"]["vehicle"])
     row = np.zeros(len(columns))
     log = CsvLog(out_dir / "log.csv", columns)
     n_out = len(signal_names(n)[1])
     o_out = 1 + len(u)
     o_truth = o_out + n_out
+    o_extra = o_truth + 3 + 3 * n
+    extras = getattr(plant, "extras", None)  # the quadrotor's attitudes, rotor speeds, thrust, saturation
     status, message = "completed", ""
     t_stop = None
     bar = _progress(steps, scn["name"]) if progress else None
@@ -171,7 +200,9 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 row[1:o_out] = u
                 row[o_out:o_truth] = y
                 row[o_truth:o_truth + 3] = plant.pos[n]
-                row[o_truth + 3:] = plant.deflections().ravel()
+                row[o_truth + 3:o_extra] = plant.deflections().ravel()
+                if extras is not None:
+                    row[o_extra:] = extras()
                 log.append(row)
             if not np.all(np.isfinite(y)):
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
@@ -191,6 +222,8 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
         plant.close()
 
     summary = summarise(scn, log.path, cfg)
+    if hasattr(plant, "saturation"):
+        summary["saturation"] = _saturation(plant.saturation(), h, scn["name"])
     summary.update({
         "status": status,
         "message": message,
@@ -203,6 +236,21 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     })
     _write_text(out_dir / "summary.json", json.dumps(_clean(summary), indent=2) + "\n")
     return RunResult(out_dir=out_dir, status=status, summary=summary, message=message)
+
+
+def _saturation(stats: dict, h: float, name: str) -> dict:
+    """summary.json's "saturation" entry, and a warning when any rotor saturated."""
+    out = {}
+    for i, (frac, first) in enumerate(zip(stats["fraction"], stats["first_step"]), start=1):
+        out[f"agent[{i}]"] = {"fraction_of_time": frac, "first_time": None if first is None else round(first * h, 12)}
+    hit = {k: v for k, v in out.items() if v["first_time"] is not None}
+    out["any"] = bool(hit)
+    if hit:
+        parts = ", ".join(f"{k} {100 * v['fraction_of_time']:.2f} % of the time from t = {v['first_time']:g} s"
+                          for k, v in hit.items())
+        warnings.warn(f"{name}: rotor saturation: {parts} (the applied forces differed from F_i)",
+                      SaturationWarning, stacklevel=3)
+    return out
 
 
 def _progress(total: int, name: str):

@@ -91,4 +91,30 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     axes.semilogy(t, np.maximum(df["payload.lambda_min"], 1e-12), "k", lw=1.2, label="payload")
     axes.set_ylabel("$\\lambda_{min}(\\mathscr{G})$")
     finish(fig, axes, "fig_lambda_min.png", "Smallest eigenvalue of the history stacks")
+
+    if "agent[1].roll" in df.columns:  # quadrotor plant: attitudes, rotor speeds, thrust
+        n = tv["n"]
+        q = scn["quadrotor"]
+        fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True)
+        for i in range(1, n + 1):
+            ls = "-" if i == 1 else "--"
+            for a, c in zip(("roll", "pitch", "yaw"), ("C0", "C1", "C2")):
+                axes[0].plot(t, np.degrees(df[f"agent[{i}].{a}"]), color=c, ls=ls, lw=1, label=f"{a} {i}")
+            axes[3].plot(t, df[f"agent[{i}].thrust"], ls=ls, lw=1, label=f"thrust {i}")
+        axes[0].set_ylabel("attitude [deg]")
+        for k, i in enumerate((1, n)[: 1 if n == 1 else 2]):
+            a = axes[1 + k]
+            for j in range(1, 5):
+                a.plot(t, df[f"agent[{i}].omega[{j}]"], lw=1, label=f"rotor {j}")
+            for lim in (q["omega_min"], q["omega_max"]):
+                a.axhline(lim, color="k", lw=0.8, ls="--")
+            sat = df[f"agent[{i}].saturated"].to_numpy() > 0.5
+            if sat.any():
+                a.fill_between(t, 0, 1, where=sat, transform=a.get_xaxis_transform(), color="C3", alpha=0.2,
+                               label="saturated")
+            a.set_ylabel(f"agent {i} $\\omega_j$ [rad/s]")
+        if n == 1:
+            axes[2].set_visible(False)
+        axes[3].set_ylabel("thrust $T_i$ [N]")
+        finish(fig, axes, "fig_attitude_rotors.png", "Quadrotor attitudes, rotor speeds and thrust")
     return paths

@@ -13,7 +13,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ScenarioError", "load_scenario", "builtin_names", "resolve", "dumps_toml", "CONTROLLER_KEYS"]
+__all__ = ["ScenarioError", "load_scenario", "builtin_names", "resolve", "dumps_toml", "CONTROLLER_KEYS",
+           "QUADROTOR_KEYS"]
 
 
 class ScenarioError(Exception):
@@ -62,13 +63,31 @@ TOP_KEYS = {
 }
 PLANT_KEYS = {"vehicle": ("choice:point,quadrotor", "point"), "preload": ("bool", False)}
 PAYLOAD_KEYS = {"mass": ("posfloat", None), "disturbance": ("vec3", [0.0, 0.0, 0.0]),
-                "position": ("vec3", [0.0, 0.0, 1.0])}
+                "position": ("vec3", [0.0, 0.0, 1.0]),
+                # quadrotor plant only: "locked" (the paper: the payload only translates) or "free"
+                "rotation": ("choice:locked,free", "locked"),
+                "inertia": ("pos_vec3", [0.02, 0.02, 0.04])}  # kg m^2, diagonal; used with rotation = "free"
+QUADROTOR_ONLY = {"payload": ("rotation", "inertia")}
+
+
+def _quadrotor_keys() -> dict[str, tuple[str, Any]]:
+    """The [quadrotor] table; the defaults are plant.flight.QuadrotorParams' (one place)."""
+    from plant.flight import QuadrotorParams
+
+    kinds = {"arm_length": "posfloat", "inertia": "pos_vec3", "k_f": "posfloat", "k_m": "posfloat",
+             "motor_time_constant": "nonneg", "omega_min": "nonneg", "omega_max": "posfloat",
+             "attitude_frequency": "pos_vec3", "attitude_damping": "posfloat", "attach_offset": "vec3"}
+    d = QuadrotorParams()
+    return {k: (kind, getattr(d, k)) for k, kind in kinds.items()}
+
+
+QUADROTOR_KEYS = _quadrotor_keys()
 CONTACT_KEYS = {"model": ("choice:linear,quartic", "linear"), "stiffness": ("posfloat", None)}
 AGENT_KEYS = {"mass": ("posfloat", None), "attach": ("vec3", None), "drag": ("nonneg_vec3", None)}
 VD_KEYS = {"profile": ("choice:" + ",".join(PROFILES), None), "target": ("vec3", [0.0, 0.0, 0.0]),
            "time_constant": ("posfloat", 1.0), "table": ("str", "")}
 TABLES = {"plant": PLANT_KEYS, "payload": PAYLOAD_KEYS, "contact": CONTACT_KEYS,
-          "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS}
+          "desired_velocity": VD_KEYS, "controller": CONTROLLER_KEYS, "quadrotor": QUADROTOR_KEYS}
 
 
 def builtin_names() -> list[str]:
@@ -166,8 +185,16 @@ def resolve(doc: dict, label: str = "<scenario>", base: Path | None = None) -> d
     c0 = ctrl["C_hat0"]
     if isinstance(c0[0], list) and len(c0) != n:
         raise err("controller.C_hat0", f"needs one [x, y, z] per agent ({n}), got {len(c0)}")
-    if out["plant"]["vehicle"] != "point":
-        raise err("plant.vehicle", f"{out['plant']['vehicle']!r} is not available yet; use \"point\"")
+    if out["plant"]["vehicle"] == "quadrotor":
+        if out["dimension"] != 3:
+            raise err("dimension", "quadrotors need dimension = 3 (they fly against gravity)")
+        q = out["quadrotor"]
+        if not q["omega_min"] < q["omega_max"]:
+            raise err("quadrotor.omega_min", f"{q['omega_min']!r} must be below quadrotor.omega_max {q['omega_max']!r}")
+    elif out["payload"]["rotation"] != "locked":
+        # [quadrotor] and payload.inertia are ignored by the point plant (one file can be flown by
+        # both fidelities), but a rotating payload is something the point plant cannot give.
+        raise err("payload.rotation", f"{out['payload']['rotation']!r} needs plant.vehicle = \"quadrotor\"")
     vd = out["desired_velocity"]
     if vd["profile"] == "table":
         if not vd["table"]:
@@ -223,6 +250,8 @@ def _value(table: dict, key: str, spec: tuple[str, Any], path: str, err):
         return _num(v, path, err, positive=kind == "posfloat")
     if kind in ("vec3", "nonneg_vec3"):
         return _vec3(v, path, err, nonneg=kind == "nonneg_vec3")
+    if kind == "pos_vec3":
+        return _vec3(v, path, err, positive=True)
     if kind == "posfloat_or_list":
         if isinstance(v, list):
             return [_num(x, f"{path}[{i}]", err, positive=True) for i, x in enumerate(v)]
@@ -251,7 +280,7 @@ def _num(v, path, err, positive=False) -> float:
     return v
 
 
-def _vec3(v, path, err, nonneg=False) -> list[float]:
+def _vec3(v, path, err, nonneg=False, positive=False) -> list[float]:
     if not isinstance(v, list) or len(v) != 3:
         got = f"{len(v)} entries" if isinstance(v, list) else _tn(v)
         raise err(path, f"must be a list of 3 numbers [x, y, z], got {got}")
@@ -264,6 +293,8 @@ def _vec3(v, path, err, nonneg=False) -> list[float]:
             raise err(f"{path}[{i}]", f"must be finite, got {x!r}")
         if nonneg and x < 0:
             raise err(f"{path}[{i}]", f"must be >= 0, got {x!r}")
+        if positive and not x > 0:
+            raise err(f"{path}[{i}]", f"must be > 0, got {x!r}")
         out.append(x)
     return out
 
@@ -279,11 +310,14 @@ def dumps_toml(scn: dict) -> str:
     lines = []
     for key in TOP_KEYS:
         lines.append(f"{key} = {_tv(scn[key])}")
-    for tname in ("plant", "payload", "contact", "desired_velocity", "controller"):
+    quad = scn["plant"]["vehicle"] == "quadrotor"
+    tables = ("plant", "payload", "contact", "desired_velocity", "controller") + (("quadrotor",) if quad else ())
+    for tname in tables:
         lines.append("")
         lines.append(f"[{tname}]")
+        skip = () if quad else QUADROTOR_ONLY.get(tname, ())
         for k, v in scn[tname].items():
-            if v is not None:
+            if v is not None and k not in skip:
                 lines.append(f"{k} = {_tv(v)}")
     for a in scn["agents"]:
         lines.append("")

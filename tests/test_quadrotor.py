@@ -166,3 +166,72 @@ def test_free_payload_turns_under_an_offset_force_and_locked_does_not():
         else:
             assert roll > 1e-3
         plant.close()
+
+
+# ------------------------------------------------------------------ scenario keys
+BASE = {"name": "q", "duration": 1.0, "payload": {"mass": 1.0}, "contact": {"stiffness": 1e4},
+        "desired_velocity": {"profile": "exp_ramp"}, "plant": {"vehicle": "quadrotor"},
+        "agents": [{"mass": 0.75, "attach": [0.0, 0.1, 0.0], "drag": [0.2, 0.2, 0.2]}]}
+
+
+def _doc(**tables):
+    import copy
+
+    doc = copy.deepcopy(BASE)
+    for t, kv in tables.items():
+        if isinstance(kv, dict):
+            doc.setdefault(t, {}).update(kv)
+        else:
+            doc[t] = kv
+    return doc
+
+
+def test_quadrotor_defaults_come_from_one_place():
+    from orchestrator.scenario import QUADROTOR_KEYS, resolve
+
+    scn = resolve(_doc())
+    d = QuadrotorParams()
+    for key in QUADROTOR_KEYS:
+        assert scn["quadrotor"][key] == getattr(d, key), key
+    assert scn["payload"]["rotation"] == "locked"
+
+
+@pytest.mark.parametrize("tables,expect", [
+    ({"quadrotor": {"arms": 0.2}}, "quadrotor.arms: unknown key"),
+    ({"quadrotor": {"k_f": "big"}}, "quadrotor.k_f: must be a number"),
+    ({"quadrotor": {"k_f": 0.0}}, "quadrotor.k_f: must be > 0"),
+    ({"quadrotor": {"inertia": [0.01, 0.0, 0.02]}}, "quadrotor.inertia[1]: must be > 0"),
+    ({"quadrotor": {"attitude_frequency": [20.0, 20.0]}}, "quadrotor.attitude_frequency: must be a list of 3"),
+    ({"quadrotor": {"motor_time_constant": -0.01}}, "quadrotor.motor_time_constant: must be >= 0"),
+    ({"quadrotor": {"omega_min": 1000.0}}, "quadrotor.omega_min: 1000.0 must be below quadrotor.omega_max"),
+    ({"payload": {"rotation": "spinning"}}, "payload.rotation: must be one of 'locked', 'free'"),
+    ({"plant": {"vehicle": "point"}, "payload": {"rotation": "free"}}, "payload.rotation: 'free' needs plant.vehicle"),
+    ({"dimension": 2}, "dimension: quadrotors need dimension = 3"),
+])
+def test_bad_quadrotor_keys_name_the_key(tables, expect):
+    from orchestrator.scenario import ScenarioError, resolve
+
+    with pytest.raises(ScenarioError) as exc:
+        resolve(_doc(**tables), "f.toml")
+    assert str(exc.value).startswith("f.toml: ") and expect in str(exc.value), str(exc.value)
+
+
+def test_resolved_quadrotor_scenario_round_trips_and_point_files_are_unchanged():
+    import tomllib
+
+    from orchestrator.scenario import dumps_toml, load_scenario, resolve
+
+    q = load_scenario("quadrotor-example-1")
+    assert resolve(tomllib.loads(dumps_toml(q))) == q
+    assert "[quadrotor]" in dumps_toml(q)
+    p = dumps_toml(load_scenario("paper-example-1"))
+    assert "[quadrotor]" not in p and "rotation" not in p and "inertia" not in p
+
+
+def test_log_columns_put_quadrotor_extras_after_the_truth():
+    from orchestrator.master import log_columns
+
+    point, quad = log_columns(2), log_columns(2, "quadrotor")
+    assert quad[:len(point)] == point and point[-1] == "agent[2].z.z"
+    assert quad[len(point):] == extra_columns(2)
+    assert {"agent[1].roll", "agent[2].omega[4]", "agent[1].thrust", "agent[2].saturated", "payload.yaw"} <= set(quad)
