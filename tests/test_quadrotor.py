@@ -235,3 +235,18 @@ def test_log_columns_put_quadrotor_extras_after_the_truth():
     assert quad[:len(point)] == point and point[-1] == "agent[2].z.z"
     assert quad[len(point):] == extra_columns(2)
     assert {"agent[1].roll", "agent[2].omega[4]", "agent[1].thrust", "agent[2].saturated", "payload.yaw"} <= set(quad)
+
+
+def test_attach_offset_places_the_contact_below_the_centre():
+    quad = QuadrotorParams(attach_offset=[0.0, 0.0, -0.05])
+    plant = make(n=1, quad=quad, k=2.5e4, payload_mass=1.5)
+    np.testing.assert_allclose(plant.deflections(), 0.0, atol=1e-15)  # springs unloaded at the start
+    np.testing.assert_allclose(plant.pos[0] - plant.pos[1], [0.0, 0.15, 0.05], atol=1e-15)  # x_i: the centre
+    # A lateral spring force below the centre twists the vehicle (r x f), which the locked-centre default cannot.
+    plant._pb.resetBasePositionAndOrientation(plant.payload, [0.01, 0.0, 1.0], [0, 0, 0, 1])
+    plant._read()
+    f = plant.contact_forces()[0]
+    assert f[0] == pytest.approx(-250.0)
+    plant.advance(np.array([[0.0, 0.0, 0.75 * G]]))
+    assert abs(plant.W[0, 1]) > 1e-3  # pitch rate from the spring's torque about y
+    plant.close()
