@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["QuadrotorParams", "FlightController", "mixer_matrix", "rotor_positions", "YAW_SIGN",
-           "desired_attitude", "attitude_error", "euler_zyx"]
+           "desired_attitude", "attitude_error", "euler_zyx", "cross"]
 
 YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])  # sigma_j: sign of rotor j's drag torque about body z
 
@@ -96,6 +96,13 @@ def mixer_matrix(p: QuadrotorParams) -> np.ndarray:
     ])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (..., 3) arrays: np.cross costs about 25 us a call in the substep loop, this about 5."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n > 1e-12, n, 1.0)
@@ -108,8 +115,8 @@ def desired_attitude(F: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     # b1_d normal to b2_c = (-sin yaw, cos yaw, 0): then R_d = Rz(yaw) Ry(pitch) Rx(roll) exactly,
     # so the logged (Z-Y-X) yaw stays at the held value however the vehicle tilts.
     b2c = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=1)
-    b1 = _unit(np.cross(b2c, b3))
-    b2 = np.cross(b3, b1)
+    b1 = _unit(cross(b2c, b3))
+    b2 = cross(b3, b1)
     return np.stack([b1, b2, b3], axis=2)  # columns b1, b2, b3
 
 
@@ -153,7 +160,7 @@ class FlightController:
         R_d = desired_attitude(F, self.yaw)
         e_R = attitude_error(R, R_d)
         JW = self.J * W
-        M = -self.k_R * e_R - self.k_W * W + np.cross(W, JW)
+        M = -self.k_R * e_R - self.k_W * W + cross(W, JW)
         T = np.einsum("ni,ni->n", F, R[:, :, 2])  # F . b3
         w, sat = self.mix(T, M)
         return np.sqrt(w), sat, T, M

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .contact import contact_force, deflection_for_force
-from .flight import FlightController, QuadrotorParams, euler_zyx
+from .flight import FlightController, QuadrotorParams, cross, euler_zyx
 from .world import PlantConfig, _Client, pybullet
 
 __all__ = ["QuadrotorPlant", "QuadrotorPlantConfig", "extra_columns"]
@@ -224,13 +224,13 @@ class QuadrotorPlant:
             v = self.vel[:n]
             drag = self.C * np.linalg.norm(v, axis=1, keepdims=True) * v
             force = T[:, None] * R[:, :, 2] - f - drag  # gravity is PyBullet's
-            torque = np.einsum("nij,nj->ni", R, M_body) + np.cross(quad_at - self.pos[:n], -f)
+            torque = np.einsum("nij,nj->ni", R, M_body) + cross(quad_at - self.pos[:n], -f)
             for i, b in enumerate(self.agents):
                 pb.applyExternalForce(b, -1, force[i].tolist(), self.pos[i].tolist(), wf)
                 pb.applyExternalTorque(b, -1, torque[i].tolist(), wf)
             pb.applyExternalForce(self.payload, -1, (f.sum(axis=0) - self.F_d).tolist(), self.pos[n].tolist(), wf)
             if self.free:
-                tau_c = np.cross(pay_at - self.pos[n], f).sum(axis=0)
+                tau_c = cross(pay_at - self.pos[n], f).sum(axis=0)
                 pb.applyExternalTorque(self.payload, -1, tau_c.tolist(), wf)
             pb.stepSimulation()
             self._read()
