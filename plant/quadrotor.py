@@ -21,7 +21,12 @@ F_i held over the communication step):
   (the spring forces act at the attachment points and turn the payload);
   f_i = grad P(z_i) on the payload, -f_i on the quadrotor (eqs. 3, 4);
 - drag -C_i |v_i| v_i on each quadrotor at its centre of mass, v_i the
-  centre's world velocity (as in the point model); -F_d on the payload; gravity.
+  centre's world velocity (as in the point model); -F_d on the payload; gravity;
+- the rotors: k_f omega_j^2 along body z at each rotor position, applied as their
+  equivalent wrench (resultant at the centre of mass, torque R M) in the world frame.
+
+Saturation: :meth:`saturation` counts the substeps in which the mixer could not give
+what the attitude loop asked for; :meth:`extras` flags the last communication step.
 
 Measurements: x_i and xdot_i are the quadrotor's centre of mass (eq. 8 is
 Newton's law for it; docs/decisions.md); f_i the spring force; xdot_c the
