@@ -6,6 +6,7 @@ never shares a module with another FMU or with the host's coopcl.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import sys
@@ -90,12 +91,22 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
 
 
 def cached_fmu(n_agents: int, cache_dir: str | os.PathLike | None = None) -> Path:
-    """The FMU for N from the cache, built on first use."""
+    """The FMU for N from the cache, built on first use.
+
+    Safe when several processes ask at once (the workers of a sweep): the first
+    builds under an exclusive lock on the cache folder, the others wait and then
+    use its file, so one FMU (one checksum) serves every run of a given N.
+    """
     root = Path(cache_dir or os.environ.get("COOPCL_CACHE") or Path.home() / ".cache" / "coopcl")
     folder = root / "fmu" / fmu_digest(n_agents)
     path = folder / fmu_file_name(n_agents)
-    if not path.exists():
-        build_fmu(n_agents, folder)
+    if path.exists():
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        if not path.exists():
+            build_fmu(n_agents, folder)
     return path
 
 
