@@ -1,12 +1,14 @@
-"""The `coopcl` command line: run, build-fmu, plot, list, validate.
+"""The `coopcl` command line: run, sweep, build-fmu, plot, list, validate, compare.
 
 A user's mistake (bad scenario, missing file) is one line on stderr and exit
-code 2; a run that diverges exits 3 and keeps its log; an interrupted run exits
-130. Tracebacks are for our bugs only.
+code 2; a run that diverges exits 3 and keeps its log (a study exits 3 when
+any of its runs failed, after all the others ran); an interrupted run or study
+exits 130. Tracebacks are for our bugs only.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -46,6 +48,37 @@ def _headline(s: dict) -> str:
     f = max(v["final_vs_setpoint"] for v in s["contact_force_error"].values())
     return (f"  final: max |v - v_d| = {vel:.2e} m/s, M_hat = {M['final']:.5f} kg ({100 * M['rel_error']:+.3f} %), "
             f"max |C_hat - C|/C = {100 * drag:.3f} %, max |f - f_d_hat| = {f:.2e} N")
+
+
+def _cmd_sweep(args) -> int:
+    from .sweep import load_study, run_study
+
+    study = load_study(args.study)  # every run resolved (and checked) before anything runs
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError(f"--workers: must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise ScenarioError("--workers: only for the local cluster; a --scheduler cluster has its own workers")
+    if args.dry_run:
+        for spec in study.runs:
+            print(spec.name, " ".join(f"{k}={json.dumps(v)}" for k, v in spec.params.items()))
+        return 0
+    out = Path(args.out) if args.out else Path("runs") / study.name
+    res = run_study(study, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                    progress=not args.quiet, plot=not args.no_plot)
+    done = f"{res.completed} completed, {res.failed} failed" + (f", {res.skipped} already complete" if res.skipped else "")
+    if res.interrupted:
+        print(f"coopcl: {study.name}: interrupted: {done} of {res.total} runs; continue with --resume "
+              f"(study.csv in {out} lists what is done)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if not args.quiet:
+        print(f"{study.name}: {res.total} runs: {done} in {res.wall_time_s:.1f} s wall -> {out / 'study.csv'}")
+        for f in res.figures:
+            print(f"  {f}")
+    if res.failed:
+        print(f"coopcl: {study.name}: {res.failed} of {res.total} runs failed; see status and reason in "
+              f"{out / 'study.csv'}", file=sys.stderr)
+        return EXIT_DIVERGED
+    return 0
 
 
 def _cmd_build(args) -> int:
@@ -112,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", action="store_true", help="write the figures into the run folder")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(fn=_cmd_run)
+    sw = sub.add_parser("sweep", help="run a study (grid / Monte Carlo over a scenario) on a Dask cluster")
+    sw.add_argument("study", help="study TOML file, or a built-in study's name")
+    sw.add_argument("--out", help="study folder (default: runs/NAME)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="worker processes of the local cluster (default: one per core)")
+    sw.add_argument("--scheduler", default=None,
+                    help="address of a running Dask scheduler (tcp://host:port) or its scheduler file (.json)")
+    sw.add_argument("--resume", action="store_true", help="skip runs whose folders are complete")
+    sw.add_argument("--dry-run", action="store_true", help="list the runs and their parameters, run nothing")
+    sw.add_argument("--no-plot", action="store_true", help="do not write the study's figures")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(fn=_cmd_sweep)
     b = sub.add_parser("build-fmu", help="build the controller FMU for N agents")
     b.add_argument("--agents", type=int, required=True)
     b.add_argument("--out", default=".")

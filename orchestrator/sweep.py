@@ -1,0 +1,694 @@
+"""Studies: grids and Monte Carlo draws over a base scenario, run on a Dask cluster.
+
+A study file (TOML) names a base scenario and what varies::
+
+    base = "paper-example-1"     # a built-in scenario's name, or a path (relative to the study file)
+    [set]                         # fixed overrides for every run
+    duration = 10.0
+    [grid]                        # every combination, first key outermost
+    "payload.mass" = [1.0, 2.0, 4.0]
+    team_size = [2, 3]            # generated teams (see below)
+    [random]                      # Monte Carlo: `runs` draws at each grid point
+    runs = 100
+    seed = 7
+    "payload.disturbance.0" = {uniform = [0.0, 8.0]}
+
+Keys are dotted paths into the resolved base scenario; integers index lists
+(``agents.0.drag``, ``payload.disturbance.0``). ``team_size = N`` replaces the
+agents array by N copies of agent 0 spread evenly on the circle of agent 0's
+attach radius (x-y plane), starting at agent 0's angle, before any other
+override is applied; a grid over ``agents`` itself takes complete agents arrays.
+
+This module loads and validates a study, expands it into run specifications
+(each a resolved scenario with a name fixed by its parameters) and executes
+them with dask.distributed: a LocalCluster of processes by default, or a
+running scheduler. Every run is ``master.run_scenario`` in a worker process;
+the worker runs in a temporary folder and sends the files back, and the client
+alone writes the study folder. It must not change what a single run does.
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .scenario import ScenarioError, dumps_toml, load_scenario, resolve
+
+__all__ = ["Study", "RunSpec", "StudyResult", "load_study", "builtin_studies", "run_study", "execute_run",
+           "study_rows", "plot_study", "METRICS", "TEAM_SIZE"]
+
+STUDY_KEYS = ("base", "name", "description", "set", "grid", "random")
+DISTRIBUTIONS = ("uniform", "normal", "log_uniform")
+TEAM_SIZE = "team_size"
+
+# study.csv columns after the parameters: (column, meaning). Times are None (empty) when
+# the quantity never stays within its band up to the end of the run.
+METRICS: list[tuple[str, str]] = [
+    ("vel_err_final", "max over agents and payload of |v - v_d| at the end, m/s"),
+    ("vel_t_converge", "time after which every |v - v_d| stays <= 1e-2 m/s, s"),
+    ("M_hat_final", "payload mass estimate at the end, kg"),
+    ("M_rel_error", "(M_hat - M) / M at the end"),
+    ("M_t_1pct", "time after which |M_hat - M| / M stays <= 1 %, s"),
+    ("F_d_rel_error_max", "max |F_d_hat - F_d| / |F_d| over the non-zero components at the end"),
+    ("F_d_t_1pct", "time after which those components stay within 1 %, s"),
+    ("drag_rel_error_max", "max |C_hat - C| / C over agents and axes at the end"),
+    ("drag_xy_t_1pct", "time after which every horizontal drag estimate stays within 1 %, s"),
+    ("force_err_final_max", "max |f_i - f_hat_i^d| at the end, N"),
+    ("force_t_converge", "time after which every |f_i - f_hat_i^d| stays <= 0.05 N, s"),
+    ("cl_on_at", "time the concurrent-learning terms switched on, s"),
+    ("t_final", "last logged time, s"),
+    ("wall_time_s", "wall time of the run's loop, s"),
+]
+
+
+# ------------------------------------------------------------------ the study file
+@dataclass(frozen=True)
+class RunSpec:
+    index: int
+    name: str  # "0007-3fa92c1d": index, then a hash of every override
+    params: dict[str, Any]  # the varied values (grid, then random), by key, in file order
+    scenario: dict  # resolved
+
+
+@dataclass
+class Study:
+    path: str  # the file as given (its label in error messages)
+    name: str
+    base: str
+    text: str
+    fixed: dict[str, Any]
+    grid: dict[str, list]
+    random: dict[str, tuple[str, float, float]]
+    draws: int
+    seed: int | None
+    runs: list[RunSpec] = field(default_factory=list)
+
+    @property
+    def param_keys(self) -> list[str]:
+        return [*self.grid, *self.random]
+
+
+def builtin_studies() -> list[str]:
+    folder = resources.files("orchestrator") / "studies"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_study(spec: str | Path) -> Study:
+    """Load, validate and expand a study (built-in name or TOML path). Raises ScenarioError."""
+    spec_s = str(spec)
+    builtin = resources.files("orchestrator") / "studies" / f"{spec_s}.toml"
+    if not spec_s.endswith(".toml") and builtin.is_file():
+        label, text, folder = f"<built-in study {spec_s}>", builtin.read_text(), None
+        default_name = spec_s
+    else:
+        path = Path(spec_s)
+        if not path.is_file():
+            known = ", ".join(builtin_studies())
+            raise ScenarioError(f"{spec_s}: no such study file, and not a built-in study (built-ins: {known})")
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{spec_s}: cannot be read ({exc.__class__.__name__})") from None
+        label, folder, default_name = spec_s, path.parent, path.stem
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{label}: not valid TOML ({exc})") from None
+    err = lambda key, reason: ScenarioError(f"{label}: {key}: {reason}")  # noqa: E731
+
+    for key in doc:
+        if key not in STUDY_KEYS:
+            raise err(key, f"unknown key (known: {', '.join(STUDY_KEYS)})")
+    base = doc.get("base")
+    if not isinstance(base, str) or not base:
+        raise err("base", "missing: the base scenario's built-in name or path")
+    name = doc.get("name", default_name)
+    if not isinstance(name, str) or not name or "/" in name:
+        raise err("name", f"must be a non-empty string without '/', got {name!r}")
+    for tname in ("set", "grid", "random"):
+        if not isinstance(doc.get(tname, {}), dict):
+            raise err(tname, "must be a table")
+    base_path = base
+    if folder is not None and base.endswith(".toml") and not Path(base).is_absolute():
+        base_path = str(folder / base)
+    try:
+        base_scn = load_scenario(base_path)
+    except ScenarioError as exc:
+        raise err("base", str(exc)) from None
+
+    fixed = dict(doc.get("set", {}))
+    grid: dict[str, list] = {}
+    for key, values in doc.get("grid", {}).items():
+        if not isinstance(values, list) or not values:
+            raise err(f"grid.{key}", "must be a non-empty list of values")
+        grid[key] = values
+    rnd = dict(doc.get("random", {}))
+    draws = rnd.pop("runs", 1)
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise err("random.runs", f"must be an integer >= 1, got {draws!r}")
+    seed = rnd.pop("seed", None)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise err("random.seed", f"must be an integer >= 0, got {seed!r}")
+    dists: dict[str, tuple[str, float, float]] = {}
+    for key, d in rnd.items():
+        dists[key] = _distribution(d, f"random.{key}", err)
+    if dists and seed is None:
+        raise err("random.seed", "missing: draws need a seed so that the study is reproducible")
+    for key in grid:
+        if key in fixed:
+            raise err(f"grid.{key}", "also fixed in [set]")
+    for key in dists:
+        if key in fixed or key in grid:
+            raise err(f"random.{key}", "also in [set] or [grid]")
+    for table, keys in (("set", fixed), ("grid", grid), ("random", dists)):
+        for key in keys:
+            if key == TEAM_SIZE and table == "random":
+                raise err(f"random.{key}", "a team size cannot be drawn; put it in [grid] or [set]")
+            if key == TEAM_SIZE:
+                continue
+            if key.split(".")[0] == "name":
+                raise err(f"{table}.{key}", "run names are set by the study")
+
+    study = Study(path=label, name=name, base=base, text=text, fixed=fixed, grid=grid, random=dists,
+                  draws=draws, seed=seed)
+    study.runs = _expand(study, base_scn, label)
+    return study
+
+
+def _distribution(d, key: str, err) -> tuple[str, float, float]:
+    if not isinstance(d, dict) or len(d) != 1:
+        raise err(key, f"must be one distribution, e.g. {{uniform = [0.0, 1.0]}} (known: {', '.join(DISTRIBUTIONS)})")
+    (kind, args), = d.items()
+    if kind not in DISTRIBUTIONS:
+        raise err(key, f"unknown distribution {kind!r} (known: {', '.join(DISTRIBUTIONS)})")
+    if (not isinstance(args, list) or len(args) != 2
+            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in args)):
+        raise err(key, f"{kind} takes two finite numbers [{'mean, std' if kind == 'normal' else 'low, high'}]")
+    a, b = float(args[0]), float(args[1])
+    if kind == "normal" and not b > 0:
+        raise err(key, f"normal: the standard deviation must be > 0, got {b!r}")
+    if kind != "normal" and not a < b:
+        raise err(key, f"{kind}: low must be < high, got [{a!r}, {b!r}]")
+    if kind == "log_uniform" and not a > 0:
+        raise err(key, f"log_uniform: low must be > 0, got {a!r}")
+    return kind, a, b
+
+
+def _expand(study: Study, base_scn: dict, label: str) -> list[RunSpec]:
+    """Every run of the study, in a fixed order: grid points (first key outermost), then draws.
+
+    The draws come from one numpy Generator seeded with the study's seed, taken in that
+    order and, within a run, in the file's order of [random] keys: the same file always
+    gives the same runs, and a run's values do not depend on which machine runs it.
+    """
+    rng = np.random.default_rng(study.seed) if study.random else None
+    sections = {**{k: "set" for k in study.fixed}, **{k: "grid" for k in study.grid},
+                **{k: "random" for k in study.random}}
+    base_doc = _strip_none(base_scn)
+    runs: list[RunSpec] = []
+    for point in itertools.product(*study.grid.values()):
+        grid_vals = dict(zip(study.grid, point))
+        for _ in range(study.draws):
+            drawn = {k: _draw(rng, *d) for k, d in study.random.items()}
+            index = len(runs)
+            overrides = {**study.fixed, **grid_vals, **drawn}
+            digest = hashlib.sha256(json.dumps(list(overrides.items()), sort_keys=False).encode()).hexdigest()[:8]
+            name = f"{index:04d}-{digest}"
+            doc = _apply(base_doc, overrides, sections, label, name)
+            doc["name"] = f"{study.name}-{name}"
+            try:
+                scn = resolve(doc, f"{label}: run {name}", None)
+            except ScenarioError as exc:
+                raise ScenarioError(f"{exc} [{_describe(overrides)}]") from None
+            runs.append(RunSpec(index=index, name=name, params={**grid_vals, **drawn}, scenario=scn))
+    return runs
+
+
+def _draw(rng: np.random.Generator, kind: str, a: float, b: float) -> float:
+    if kind == "uniform":
+        return float(rng.uniform(a, b))
+    if kind == "normal":
+        return float(rng.normal(a, b))
+    return float(np.exp(rng.uniform(math.log(a), math.log(b))))  # log_uniform
+
+
+def _strip_none(scn: dict) -> dict:
+    """A resolved scenario as a document resolve() accepts again (None means: not given)."""
+    doc = copy.deepcopy(scn)
+    for table in doc.values():
+        if isinstance(table, dict):
+            for k in [k for k, v in table.items() if v is None]:
+                del table[k]
+    return doc
+
+
+def _describe(overrides: dict) -> str:
+    return ", ".join(f"{k} = {json.dumps(v)}" for k, v in overrides.items())
+
+
+def _apply(base_doc: dict, overrides: dict, sections: dict, label: str, run: str) -> dict:
+    doc = copy.deepcopy(base_doc)
+    if TEAM_SIZE in overrides:
+        _set_team(doc, overrides[TEAM_SIZE], label, run, f"{sections[TEAM_SIZE]}.{TEAM_SIZE}")
+    for key, value in overrides.items():
+        if key != TEAM_SIZE:
+            _set_path(doc, key, copy.deepcopy(value), label, run, f"{sections[key]}.{key}")
+    return doc
+
+
+def _set_team(doc: dict, n, label: str, run: str, where_key: str) -> None:
+    """team_size = N: N copies of agent 0, evenly on the circle of its attach radius.
+
+    Per-agent controller lists (K, agent_mass, C_hat0 per agent) take agent 0's entry.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ScenarioError(f"{label}: {where_key}: must be an integer >= 1, got {n!r} (run {run})")
+    a0 = doc["agents"][0]
+    x, y, z = a0["attach"]
+    r, phi0 = math.hypot(x, y), math.atan2(y, x)
+    team = []
+    for i in range(n):
+        phi = phi0 + 2.0 * math.pi * i / n
+        # Rounded so that N = 2 from [0, r, 0] gives exactly [0, -r, 0], not [-2.8e-17, -r, 0].
+        attach = [round(r * math.cos(phi), 12) + 0.0, round(r * math.sin(phi), 12) + 0.0, z]
+        team.append({**copy.deepcopy(a0), "attach": attach})
+    doc["agents"] = team
+    ctrl = doc.get("controller", {})
+    for key in ("K", "agent_mass"):
+        if isinstance(ctrl.get(key), list):
+            ctrl[key] = [ctrl[key][0]] * n
+    c0 = ctrl.get("C_hat0")
+    if isinstance(c0, list) and c0 and isinstance(c0[0], list):
+        ctrl["C_hat0"] = [list(c0[0]) for _ in range(n)]
+
+
+def _set_path(doc: dict, key: str, value, label: str, run: str, where_key: str) -> None:
+    parts = key.split(".")
+    node: Any = doc
+    where = []
+    for j, part in enumerate(parts):
+        last = j == len(parts) - 1
+        here = ".".join(where) or "the scenario"
+        if isinstance(node, dict):
+            if part not in node:
+                raise ScenarioError(f"{label}: {where_key}: no such key in the base scenario ({here} has "
+                                    f"{', '.join(sorted(node)) or 'no keys'})")
+            if last:
+                node[part] = value
+            else:
+                node = node[part]
+        elif isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ScenarioError(f"{label}: {where_key}: {part!r} is not an index of {here} "
+                                    f"(a list of {len(node)}; run {run})")
+            if last:
+                node[int(part)] = value
+            else:
+                node = node[int(part)]
+        else:
+            raise ScenarioError(f"{label}: {where_key}: {here} is a single value, it has no {part!r}")
+        where.append(part)
+
+
+# ------------------------------------------------------------------ one run, on a worker
+_RUN_LOCK = threading.Lock()  # one run at a time per process, even on a many-threaded worker
+
+
+def execute_run(scenario: dict) -> dict:
+    """Run one resolved scenario in this process; return its status and its run folder's files.
+
+    Runs inside a Dask worker. The run folder is a temporary one on the worker's disk, so
+    the cluster needs no shared file system. Never raises for a failure of the run itself.
+    """
+    import socket
+
+    from .master import run_scenario
+
+    with _RUN_LOCK, tempfile.TemporaryDirectory(prefix="coopcl_run_") as tmp:
+        try:
+            res = run_scenario(scenario, tmp)
+        except Exception as exc:  # a bug or a broken install on that worker: record it, go on
+            return {"status": "error", "message": f"{type(exc).__name__}: {exc}", "files": {},
+                    "host": socket.gethostname(), "pid": os.getpid()}
+        files = {p.name: p.read_bytes() for p in sorted(Path(tmp).iterdir()) if p.is_file()}
+        return {"status": res.status, "message": res.message, "files": files,
+                "host": socket.gethostname(), "pid": os.getpid()}
+
+
+# ------------------------------------------------------------------ the study folder
+@dataclass
+class StudyResult:
+    out_dir: Path
+    total: int
+    completed: int = 0
+    failed: int = 0
+    skipped: int = 0  # complete from an earlier invocation (--resume)
+    interrupted: bool = False
+    wall_time_s: float = 0.0
+    figures: list[Path] = field(default_factory=list)
+
+
+def run_folder(out_dir: Path, spec: RunSpec) -> Path:
+    return Path(out_dir) / "runs" / spec.name
+
+
+def is_complete(out_dir: Path, spec: RunSpec) -> bool:
+    """A run folder with summary.json (written last) for exactly this run's scenario."""
+    folder = run_folder(out_dir, spec)
+    try:
+        return (folder / "summary.json").is_file() and \
+            (folder / "scenario.toml").read_text() == dumps_toml(spec.scenario)
+    except OSError:
+        return False
+
+
+def _store(out_dir: Path, spec: RunSpec, files: dict[str, bytes]) -> None:
+    """Write a run folder whole: into a hidden folder, summary.json last, then rename."""
+    final = run_folder(out_dir, spec)
+    tmp = final.with_name(f".{spec.name}.part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for fname, data in files.items():
+        if fname != "summary.json":
+            (tmp / fname).write_bytes(data)
+    if "summary.json" in files:
+        (tmp / "summary.json").write_bytes(files["summary.json"])
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(tmp, final)
+
+
+def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+              resume: bool = False, progress: bool | None = None, plot: bool = True) -> StudyResult:
+    """Run every run of the study not yet complete, on a LocalCluster or at ``scheduler``.
+
+    Writes ``out_dir/runs/NAME/`` per run, ``study.csv``, ``study.toml`` and figures. A run
+    that diverges or fails is recorded and the others go on. On KeyboardInterrupt the
+    finished runs are kept, study.csv lists what is done, and the result says interrupted.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (out_dir / "study.toml").exists() and not resume:
+        raise ScenarioError(f"{out_dir}: already holds a study; continue it with --resume or choose another --out")
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    for stale in (out_dir / "runs").glob(".*.part"):
+        shutil.rmtree(stale, ignore_errors=True)
+    _write_text(out_dir / "study.toml", study.text)
+    result = StudyResult(out_dir=out_dir, total=len(study.runs))
+    todo = [s for s in study.runs if not (resume and is_complete(out_dir, s))]
+    result.skipped = len(study.runs) - len(todo)
+    errors: dict[str, str] = {}  # run name -> reason, for runs with no summary.json
+    bar = _Progress(len(study.runs), result.skipped, study.name, progress)
+    wall0 = time.perf_counter()
+    try:
+        if todo:
+            with _client(workers, scheduler) as client:
+                from dask.distributed import as_completed
+
+                futures = {client.submit(execute_run, s.scenario, pure=False, key=f"coopcl-{s.name}-{os.urandom(4).hex()}"):
+                           s for s in todo}
+                try:
+                    for fut in as_completed(futures):
+                        spec = futures[fut]
+                        try:
+                            out = fut.result()
+                        except Exception as exc:  # the worker died (KilledWorker) or could not unpickle
+                            out = {"status": "error", "message": f"{type(exc).__name__}: {exc}", "files": {}}
+                        if out["files"]:
+                            _store(out_dir, spec, out["files"])
+                        if out["status"] == "completed":
+                            result.completed += 1
+                        else:
+                            result.failed += 1
+                            if out["status"] == "error":
+                                errors[spec.name] = f"error: {out['message']}"
+                        bar.done(spec.name, out["status"], out["message"])
+                except KeyboardInterrupt:
+                    result.interrupted = True
+                    for fut in futures:
+                        fut.cancel()
+    except KeyboardInterrupt:  # while the cluster was starting or stopping
+        result.interrupted = True
+    finally:
+        bar.close()
+        result.wall_time_s = time.perf_counter() - wall0
+        rows = study_rows(study, out_dir, errors)
+        _write_text(out_dir / "study.csv", _csv_text(study, rows))
+    if plot and not result.interrupted:
+        result.figures = plot_study(study, out_dir)
+    return result
+
+
+class _client:
+    """A dask Client on a fresh LocalCluster (processes, one thread each) or on a running scheduler."""
+
+    def __init__(self, workers: int | None, scheduler: str | None):
+        self.workers, self.scheduler = workers, scheduler
+        self.cluster = self.client = None
+
+    def __enter__(self):
+        import logging
+
+        from dask.distributed import Client, LocalCluster
+
+        if self.scheduler:
+            try:
+                if self.scheduler.endswith(".json") and Path(self.scheduler).is_file():
+                    self.client = Client(scheduler_file=self.scheduler, timeout="20s")
+                else:
+                    self.client = Client(self.scheduler, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ScenarioError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
+        else:
+            n = self.workers or os.cpu_count() or 1
+            # Processes, one thread each: PyBullet clients and pythonfmu FMUs live per process.
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                        dashboard_address=None, silence_logs=logging.ERROR,
+                                        preload=["orchestrator._worker_setup"])
+            self.client = Client(self.cluster)
+        return self.client
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        return False
+
+
+class _Progress:
+    """Runs done, failed and remaining: a bar on a terminal, one line per run otherwise."""
+
+    def __init__(self, total: int, skipped: int, name: str, enabled: bool | None):
+        self.total, self.done_n, self.failed = total, skipped, 0
+        self.enabled = True if enabled is None else enabled
+        self.bar = None
+        if self.enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=skipped, desc=name, unit="run", file=sys.stderr)
+            self._postfix()
+        elif self.enabled and skipped:
+            print(f"{name}: {skipped} of {total} runs already complete", file=sys.stderr, flush=True)
+
+    def _postfix(self):
+        self.bar.set_postfix_str(f"failed {self.failed}, remaining {self.total - self.done_n}")
+
+    def done(self, run: str, status: str, message: str):
+        self.done_n += 1
+        self.failed += status != "completed"
+        if self.bar is not None:
+            self.bar.update(1)
+            self._postfix()
+        elif self.enabled:
+            why = f": {message}" if message else ""
+            print(f"[{self.done_n}/{self.total}] {run} {status}{why} (failed {self.failed}, "
+                  f"remaining {self.total - self.done_n})", file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+# ------------------------------------------------------------------ study.csv
+def study_rows(study: Study, out_dir: str | Path, errors: dict[str, str] | None = None) -> list[dict]:
+    """One row per run of the study, read back from the run folders (so a resumed study is whole)."""
+    rows = []
+    for spec in study.runs:
+        row: dict[str, Any] = {"run": spec.name}
+        row.update({k: spec.params[k] for k in study.param_keys})
+        folder = run_folder(Path(out_dir), spec)
+        s = None
+        if is_complete(Path(out_dir), spec):
+            s = json.loads((folder / "summary.json").read_text())
+        if s is None:
+            row["status"] = "failed" if errors and spec.name in errors else "missing"
+            row["reason"] = (errors or {}).get(spec.name, "not run (interrupted?)")
+        else:
+            row["status"] = "completed" if s["status"] == "completed" else "failed"
+            row["reason"] = "" if s["status"] == "completed" else f"{s['status']}: {s.get('message', '')}"
+            row.update(_metrics(s))
+        row["folder"] = str(Path("runs") / spec.name)
+        rows.append(row)
+    return rows
+
+
+def _metrics(s: dict) -> dict:
+    def mx(values):
+        values = list(values)
+        return None if not values or any(v is None for v in values) else max(values)
+
+    if not s.get("rows"):
+        return {"t_final": None, "wall_time_s": s.get("wall_time_s")}
+    pay = s["payload"]
+    fd = [v for k, v in pay.items() if k.startswith("F_d.") and "rel_error" in v]
+    return {
+        "vel_err_final": mx(v["final"] for v in s["velocity_error"].values()),
+        "vel_t_converge": mx(v["t_converge"] for v in s["velocity_error"].values()),
+        "M_hat_final": pay["M"]["final"],
+        "M_rel_error": pay["M"]["rel_error"],
+        "M_t_1pct": pay["M"]["t_1pct"],
+        "F_d_rel_error_max": mx(abs(v["rel_error"]) for v in fd) if fd else None,
+        "F_d_t_1pct": mx(v["t_1pct"] for v in fd) if fd else None,
+        "drag_rel_error_max": mx(abs(d["rel_error"]) for d in s["drag"].values() if d["rel_error"] is not None),
+        "drag_xy_t_1pct": mx(d["t_1pct"] for k, d in s["drag"].items() if not k.endswith(".z")),
+        "force_err_final_max": mx(v["final_vs_setpoint"] for v in s["contact_force_error"].values()),
+        "force_t_converge": mx(v["t_converge_0.05N"] for v in s["contact_force_error"].values()),
+        "cl_on_at": s.get("cl_on_at"),
+        "t_final": s.get("t_final"),
+        "wall_time_s": s.get("wall_time_s"),
+    }
+
+
+def study_columns(study: Study) -> list[str]:
+    return ["run", *study.param_keys, "status", "reason", *(m for m, _ in METRICS), "folder"]
+
+
+def _csv_text(study: Study, rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    cols = study_columns(study)
+    w.writerow(cols)
+    for row in rows:
+        w.writerow([_cell(row.get(c)) for c in cols])
+    return buf.getvalue()
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (list, dict)):
+        return json.dumps(v)
+    return str(v)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------ figures
+def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
+    """Convergence times against the study's main numeric parameter; a heat map over a 2-D grid.
+
+    The x axis is the numeric grid key with the most values (else the first drawn key);
+    the other grid keys make one line each. Monte Carlo draws at a grid point are shown as
+    their mean, with the spread (min to max) as a band. Failed runs and quantities that
+    never converge are left out.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    out_dir = Path(out_dir)
+    df = pd.read_csv(out_dir / "study.csv")
+    df = df[df["status"] == "completed"]
+    if df.empty:
+        return []
+    numeric = lambda k: all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in study.grid[k])  # noqa: E731
+    gkeys = [k for k in study.grid if len(study.grid[k]) > 1]
+    xs = sorted((k for k in gkeys if numeric(k)), key=lambda k: -len(study.grid[k]))
+    if xs:
+        x, scatter = xs[0], False
+    elif study.random:
+        x, scatter = next(iter(study.random)), True
+    else:
+        return []
+    groups = [k for k in gkeys if k != x]
+    panels = [("M_t_1pct", "M̂_c within 1 %"), ("drag_xy_t_1pct", "horizontal Ĉ_i within 1 %"),
+              ("vel_t_converge", "|v − v_d| ≤ 1e-2 m/s"), ("force_t_converge", "|f_i − f̂_i^d| ≤ 0.05 N")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), sharex=True)
+    label_of = lambda k, v: f"N = {v}" if k == TEAM_SIZE else f"{k} = {v}"  # noqa: E731
+    parts = list(df.groupby(groups, sort=False)) if groups else [((), df)]
+    for ax, (metric, title) in zip(axes, panels):
+        for gvals, sub in parts:
+            sub = sub.dropna(subset=[metric])
+            if sub.empty:
+                continue
+            lab = ", ".join(label_of(k, v) for k, v in zip(groups, gvals)) if groups else None
+            if scatter:
+                ax.plot(sub[x], sub[metric], "o", ms=3, label=lab)
+                continue
+            st = sub.groupby(x)[metric].agg(["mean", "min", "max", "count"]).sort_index()
+            line, = ax.plot(st.index, st["mean"], "o-", ms=4, label=lab)
+            if (st["count"] > 1).any():
+                ax.fill_between(st.index, st["min"], st["max"], color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(_axis_label(x))
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("time to converge (s)")
+    for ax in axes:
+        if groups and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+            break
+    spread = f"; {study.draws} draws per point: mean, band = min-max" if study.draws > 1 and not scatter else ""
+    fig.suptitle(f"{study.name}: {len(df)} completed runs{spread}", fontsize=10)
+    fig.tight_layout()
+    paths = [out_dir / "study_convergence.png"]
+    fig.savefig(paths[0], dpi=120)
+    plt.close(fig)
+
+    if len(gkeys) == 2 and all(numeric(k) for k in gkeys):
+        ky, kx = gkeys  # first key outermost: rows
+        metric = "M_t_1pct"
+        tab = df.pivot_table(index=ky, columns=kx, values=metric, aggfunc="mean")
+        tab = tab.reindex(index=sorted(study.grid[ky]), columns=sorted(study.grid[kx]))
+        fig, ax = plt.subplots(figsize=(1.0 + 0.8 * tab.shape[1], 1.2 + 0.6 * tab.shape[0]))
+        im = ax.imshow(tab.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
+        ax.set_xticks(range(tab.shape[1]), [f"{v:g}" for v in tab.columns])
+        ax.set_yticks(range(tab.shape[0]), [f"{v:g}" for v in tab.index])
+        for (i, j), v in np.ndenumerate(tab.to_numpy(dtype=float)):
+            ax.text(j, i, "—" if np.isnan(v) else f"{v:.2f}", ha="center", va="center", fontsize=8, color="w")
+        ax.set_xlabel(_axis_label(kx))
+        ax.set_ylabel(_axis_label(ky))
+        fig.colorbar(im, ax=ax, label="M̂_c within 1 % after (s)")
+        ax.set_title(f"{study.name}: time for M̂_c to stay within 1 %", fontsize=10)
+        fig.tight_layout()
+        paths.append(out_dir / "study_heatmap.png")
+        fig.savefig(paths[-1], dpi=120)
+        plt.close(fig)
+    return paths
+
+
+def _axis_label(key: str) -> str:
+    return {TEAM_SIZE: "team size N", "payload.mass": "payload mass M_c (kg)"}.get(key, key)
