@@ -106,6 +106,11 @@ def _cmd_list(args) -> int:
     for name in builtin_names():
         scn = load_scenario(name)
         print(f"{name:24s} {scn['description']}")
+    from .sweep import builtin_studies, load_study
+
+    for name in builtin_studies():
+        study = load_study(name)
+        print(f"{name:24s} study: {len(study.runs)} runs of {study.base} (coopcl sweep {name})")
     return 0
 
 
@@ -164,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the figures of a run folder")
     pl.add_argument("run_dir")
     pl.set_defaults(fn=_cmd_plot)
-    ls = sub.add_parser("list", help="list the built-in scenarios")
+    ls = sub.add_parser("list", help="list the built-in scenarios and studies")
     ls.set_defaults(fn=_cmd_list)
     v = sub.add_parser("validate", help="check a scenario file without running it")
     v.add_argument("scenario")

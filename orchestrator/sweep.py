@@ -408,7 +408,10 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
     for stale in (out_dir / "runs").glob(".*.part"):
         shutil.rmtree(stale, ignore_errors=True)
-    _write_text(out_dir / "study.toml", study.text)
+    text = study.text
+    if not tomllib.loads(text).get("name"):  # so that the copy names the same runs as the original
+        text = f'name = "{study.name}"  # added by coopcl sweep (the original file\'s name)\n' + text
+    _write_text(out_dir / "study.toml", text)
     result = StudyResult(out_dir=out_dir, total=len(study.runs))
     todo = [s for s in study.runs if not (resume and is_complete(out_dir, s))]
     result.skipped = len(study.runs) - len(todo)
@@ -662,7 +665,7 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
             ax.legend(fontsize=8)
             break
     spread = f"; {study.draws} draws per point: mean, band = min-max" if study.draws > 1 and not scatter else ""
-    fig.suptitle(f"{study.name}: {len(df)} completed runs{spread}", fontsize=10)
+    fig.suptitle(f"{study.name}: {len(df)} completed runs{spread}; a missing point never converged", fontsize=10)
     fig.tight_layout()
     paths = [out_dir / "study_convergence.png"]
     fig.savefig(paths[0], dpi=120)
@@ -670,19 +673,26 @@ def plot_study(study: Study, out_dir: str | Path) -> list[Path]:
 
     if len(gkeys) == 2 and all(numeric(k) for k in gkeys):
         ky, kx = gkeys  # first key outermost: rows
-        metric = "M_t_1pct"
-        tab = df.pivot_table(index=ky, columns=kx, values=metric, aggfunc="mean")
-        tab = tab.reindex(index=sorted(study.grid[ky]), columns=sorted(study.grid[kx]))
-        fig, ax = plt.subplots(figsize=(1.0 + 0.8 * tab.shape[1], 1.2 + 0.6 * tab.shape[0]))
-        im = ax.imshow(tab.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis")
-        ax.set_xticks(range(tab.shape[1]), [f"{v:g}" for v in tab.columns])
-        ax.set_yticks(range(tab.shape[0]), [f"{v:g}" for v in tab.index])
-        for (i, j), v in np.ndenumerate(tab.to_numpy(dtype=float)):
-            ax.text(j, i, "—" if np.isnan(v) else f"{v:.2f}", ha="center", va="center", fontsize=8, color="w")
-        ax.set_xlabel(_axis_label(kx))
-        ax.set_ylabel(_axis_label(ky))
-        fig.colorbar(im, ax=ax, label="M̂_c within 1 % after (s)")
-        ax.set_title(f"{study.name}: time for M̂_c to stay within 1 %", fontsize=10)
+        maps = [("vel_t_converge", "every |v − v_d| ≤ 1e-2 m/s after (s)"), ("M_t_1pct", "M̂_c within 1 % after (s)")]
+        fig, axes = plt.subplots(1, len(maps), figsize=(2.0 + 2.2 * len(maps) + 0.6 * len(maps) * len(study.grid[kx]),
+                                                        1.6 + 0.45 * len(study.grid[ky])))
+        for ax, (metric, title) in zip(axes, maps):
+            tab = df.pivot_table(index=ky, columns=kx, values=metric, aggfunc="mean")
+            tab = tab.reindex(index=sorted(study.grid[ky]), columns=sorted(study.grid[kx]))
+            val = tab.to_numpy(dtype=float)
+            im = ax.imshow(val, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(tab.shape[1]), [f"{v:g}" for v in tab.columns])
+            ax.set_yticks(range(tab.shape[0]), [f"{v:g}" for v in tab.index])
+            mid = np.nanmean(val) if np.isfinite(val).any() else 0.0
+            for (i, j), v in np.ndenumerate(val):
+                ax.text(j, i, "never" if np.isnan(v) else f"{v:.2f}", ha="center", va="center", fontsize=8,
+                        color="k" if not np.isnan(v) and v > mid else "w")
+            ax.set_xlabel(_axis_label(kx))
+            ax.set_ylabel(_axis_label(ky))
+            ax.set_title(title, fontsize=9)
+            fig.colorbar(im, ax=ax)
+        each = f" (mean of {study.draws} draws)" if study.draws > 1 else ""
+        fig.suptitle(f"{study.name}: time to converge{each}", fontsize=10)
         fig.tight_layout()
         paths.append(out_dir / "study_heatmap.png")
         fig.savefig(paths[-1], dpi=120)

@@ -1,0 +1,327 @@
+"""Studies (issue 7): expansion, a LocalCluster, a real dask scheduler, SIGINT and --resume, failures.
+
+Real dask.distributed and real processes throughout; runs are 1-2 s of simulated time.
+Every scheduler and worker process started here binds to 127.0.0.1 on a port the OS
+chooses, and is killed by its fixture's finaliser.
+"""
+import csv
+import glob
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+from orchestrator.cli import main as coopcl_main
+from orchestrator.master import run_scenario
+from orchestrator.scenario import load_scenario
+from orchestrator.sweep import is_complete, load_study, run_folder, run_study
+
+BIN = Path(sys.executable).parent
+
+ISSUE_FORM = """base = "paper-example-1"      # a built-in scenario's name or a path
+[set]                          # fixed overrides for every run
+duration = 10.0
+[grid]                         # every combination
+"payload.mass" = [1.0, 2.0, 4.0]
+"agents.0.drag" = [[0.2, 0.2, 0.2], [0.3, 0.3, 0.3]]
+[random]                       # Monte Carlo: `runs` draws at each grid point
+runs = 100
+seed = 7
+"payload.disturbance.0" = {uniform = [0.0, 8.0]}
+"""
+
+SIX = """base = "paper-example-1"
+[set]
+duration = 1.5
+[grid]
+team_size = [2, 3]
+"payload.mass" = [1.0, 2.0, 4.0]
+[random]
+seed = 3
+"payload.disturbance.1" = {normal = [2.0, 0.5]}
+"""
+
+
+def write(tmp_path, text, name="study.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def coopcl(*args, **kw):
+    return subprocess.run([str(BIN / "coopcl"), *map(str, args)], capture_output=True, text=True, cwd=ROOT, **kw)
+
+
+# ------------------------------------------------------------------ the study file
+def test_issue_form_expands_reproducibly(tmp_path):
+    path = write(tmp_path, ISSUE_FORM)
+    a, b = load_study(path), load_study(path)
+    assert len(a.runs) == 3 * 2 * 100
+    assert [r.name for r in a.runs] == [r.name for r in b.runs]
+    assert [r.params for r in a.runs] == [r.params for r in b.runs]
+    assert len({r.name for r in a.runs}) == len(a.runs)
+    first = a.runs[0]
+    assert first.params["payload.mass"] == 1.0 and first.params["agents.0.drag"] == [0.2, 0.2, 0.2]
+    assert first.scenario["duration"] == 10.0 and first.scenario["payload"]["mass"] == 1.0
+    assert first.scenario["payload"]["disturbance"][0] == first.params["payload.disturbance.0"]
+    assert first.scenario["agents"][1]["drag"] == [0.2061] * 3  # only agent 0 varies
+    draws = [r.params["payload.disturbance.0"] for r in a.runs]
+    assert all(0.0 <= d < 8.0 for d in draws) and len(set(draws)) == len(draws)
+    # The last grid point, mass 4 with drag 0.3, holds the last 100 runs.
+    assert {r.params["payload.mass"] for r in a.runs[-100:]} == {4.0}
+    other = load_study(write(tmp_path, ISSUE_FORM.replace("seed = 7", "seed = 8"), "s8.toml"))
+    assert [r.params for r in other.runs] != [r.params for r in a.runs]
+
+
+def test_team_size_spreads_copies_of_agent_0(tmp_path):
+    study = load_study(write(tmp_path, 'base = "paper-example-1"\n[grid]\nteam_size = [1, 2, 3, 4]\n'))
+    base = load_scenario("paper-example-1")
+    by_n = {r.params["team_size"]: r.scenario for r in study.runs}
+    assert by_n[2]["agents"] == base["agents"]  # the base team, exactly
+    for n, scn in by_n.items():
+        assert len(scn["agents"]) == n
+        for i, a in enumerate(scn["agents"]):
+            assert a["mass"] == 0.75 and a["drag"] == [0.2061] * 3
+            x, y, z = a["attach"]
+            assert math.isclose(math.hypot(x, y), 0.15) and z == 0.0
+            assert math.isclose(math.atan2(y, x) % (2 * math.pi), (math.pi / 2 + 2 * math.pi * i / n) % (2 * math.pi),
+                                abs_tol=1e-9)
+
+
+@pytest.mark.parametrize("text,expect", [
+    ('base = "paper-example-1"\nbogus = 1\n', "bogus: unknown key"),
+    ('[grid]\n"payload.mass" = [1.0]\n', "base: missing"),
+    ('base = "nope-such-scenario"\n', "base: nope-such-scenario: no such file"),
+    ('base = "paper-example-1"\n[grid]\n"payload.mas" = [1.0]\n', "grid.payload.mas: no such key in the base scenario"),
+    ('base = "paper-example-1"\n[grid]\n"agents.2.drag" = [[0.1, 0.1, 0.1]]\n', "grid.agents.2.drag: '2' is not an index"),
+    ('base = "paper-example-1"\n[set]\n"payload.mass.x" = 1.0\n', "set.payload.mass.x: payload.mass is a single value"),
+    ('base = "paper-example-1"\n[grid]\n"payload.mass" = []\n', "grid.payload.mass: must be a non-empty list"),
+    ('base = "paper-example-1"\n[grid]\n"payload.mass" = [1.0, -2.0]\n', "payload.mass: must be > 0, got -2.0"),
+    ('base = "paper-example-1"\n[random]\nruns = 0\nseed = 1\n', "random.runs: must be an integer >= 1"),
+    ('base = "paper-example-1"\n[random]\nruns = 2\nseed = 1\n"payload.mass" = {gamma = [1.0, 2.0]}\n',
+     "random.payload.mass: unknown distribution 'gamma'"),
+    ('base = "paper-example-1"\n[random]\nruns = 2\nseed = 1\n"payload.mass" = {uniform = [2.0, 1.0]}\n',
+     "random.payload.mass: uniform: low must be < high"),
+    ('base = "paper-example-1"\n[random]\nruns = 2\nseed = 1\n"payload.mass" = {log_uniform = [0.0, 1.0]}\n',
+     "log_uniform: low must be > 0"),
+    ('base = "paper-example-1"\n[random]\nruns = 2\nseed = 1\n"payload.mass" = {normal = [1.0, 0.0]}\n',
+     "normal: the standard deviation must be > 0"),
+    ('base = "paper-example-1"\n[random]\nruns = 2\n"payload.mass" = {uniform = [1.0, 2.0]}\n', "random.seed: missing"),
+    ('base = "paper-example-1"\n[grid]\nteam_size = [2, 0]\n', "grid.team_size: must be an integer >= 1, got 0"),
+    ('base = "paper-example-1"\n[set]\n"payload.mass" = 2.0\n[grid]\n"payload.mass" = [1.0]\n', "also fixed in [set]"),
+    ('base = "paper-example-1"\n[grid]\n"payload.mass" = [1.0]\n[set]\n"duration" = 0.0015\n',
+     "duration: 0.0015 is not a whole multiple of step"),
+    ('base = "paper-example-1"\n[grid\n', "not valid TOML"),
+])
+def test_bad_study_is_one_clear_line_and_runs_nothing(tmp_path, capsys, text, expect):
+    path = write(tmp_path, text)
+    out = tmp_path / "out"
+    assert coopcl_main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"coopcl: {path}: ") and expect in err[0], err
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ a LocalCluster
+@pytest.fixture(scope="module")
+def local_six(tmp_path_factory, fmu_cache):
+    """The 6-run study on a LocalCluster of 2 worker processes (N = 2 and N = 3 FMUs built by the workers)."""
+    tmp = tmp_path_factory.mktemp("six")
+    study = load_study(write(tmp, SIX))
+    res = run_study(study, tmp / "local", workers=2, progress=False)
+    return study, tmp / "local", res
+
+
+def test_local_cluster_study_csv_matches_run_folders(local_six):
+    study, out, res = local_six
+    assert (res.total, res.completed, res.failed, res.skipped, res.interrupted) == (6, 6, 0, 0, False)
+    rows = read_csv(out / "study.csv")
+    assert [r["run"] for r in rows] == [s.name for s in study.runs]
+    assert list(rows[0])[:4] == ["run", "team_size", "payload.mass", "payload.disturbance.1"]
+    for row, spec in zip(rows, study.runs):
+        folder = out / row["folder"]
+        assert folder == run_folder(out, spec) and is_complete(out, spec)
+        s = json.loads((folder / "summary.json").read_text())
+        scn = load_scenario(folder / "scenario.toml")
+        assert row["status"] == "completed" == s["status"] and row["reason"] == ""
+        assert int(row["team_size"]) == len(scn["agents"]) == spec.params["team_size"]
+        assert float(row["payload.mass"]) == scn["payload"]["mass"]
+        assert float(row["payload.disturbance.1"]) == scn["payload"]["disturbance"][1]
+        assert float(row["M_hat_final"]) == s["payload"]["M"]["final"]
+        assert float(row["M_rel_error"]) == s["payload"]["M"]["rel_error"]
+        assert float(row["vel_err_final"]) == max(v["final"] for v in s["velocity_error"].values())
+        assert float(row["wall_time_s"]) == s["wall_time_s"] and float(row["t_final"]) == 1.5 == s["t_final"]
+        assert float(row["cl_on_at"]) == s["cl_on_at"]
+        assert s["controller"] == "fmu" and (folder / "fmu.json").is_file()
+    assert (out / "study_convergence.png").stat().st_size > 10_000
+    assert (out / "study_heatmap.png").stat().st_size > 10_000
+    assert not list((out / "runs").glob(".*"))
+
+
+def test_a_study_run_equals_the_same_run_in_this_process(local_six, tmp_path):
+    study, out, _ = local_six
+    spec = study.runs[4]  # N = 3
+    run_scenario(spec.scenario, tmp_path)
+    assert (tmp_path / "log.csv").read_bytes() == (run_folder(out, spec) / "log.csv").read_bytes()
+
+
+# ------------------------------------------------------------------ a real dask scheduler
+def _kill_group(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=15)
+
+
+@pytest.fixture
+def dask_scheduler(tmp_path, fmu_cache):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1, ports chosen by the OS."""
+    procs = []
+    logs = tmp_path / "dask-logs"
+    logs.mkdir()
+
+    def start(name, *args):
+        log = open(logs / f"{name}.log", "w")
+        procs.append(subprocess.Popen([str(BIN / "dask"), *map(str, args)], stdout=log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, cwd=tmp_path, start_new_session=True))
+        log.close()
+
+    try:
+        sfile = tmp_path / "scheduler.json"
+        start("scheduler", "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", sfile)
+        deadline = time.monotonic() + 60
+        addr = None
+        while addr is None:
+            assert time.monotonic() < deadline, "scheduler did not start"
+            assert procs[0].poll() is None, (logs / "scheduler.log").read_text()
+            try:
+                addr = json.loads(sfile.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.1)
+        assert addr.startswith("tcp://127.0.0.1:")
+        for i in (1, 2):
+            start(f"worker{i}", "worker", addr, "--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1",
+                  "--no-dashboard", "--name", f"w{i}")
+        from dask.distributed import Client
+
+        with Client(addr, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+            hosts = [w.split("://")[1].split(":")[0] for w in client.scheduler_info()["workers"]]
+            assert hosts == ["127.0.0.1", "127.0.0.1"]
+        yield addr
+    finally:
+        for p in reversed(procs):
+            _kill_group(p)
+
+
+def test_scheduler_results_equal_local_bit_for_bit(local_six, dask_scheduler, tmp_path):
+    study, local, _ = local_six
+    out = tmp_path / "remote"
+    r = coopcl("sweep", local / "study.toml", "--out", out, "--scheduler", dask_scheduler, "--no-plot", timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert "6 runs: 6 completed, 0 failed" in r.stdout
+    for spec in study.runs:
+        for f in ("log.csv", "scenario.toml"):
+            assert (run_folder(out, spec) / f).read_bytes() == (run_folder(local, spec) / f).read_bytes(), (spec.name, f)
+        a = json.loads((run_folder(local, spec) / "summary.json").read_text())
+        b = json.loads((run_folder(out, spec) / "summary.json").read_text())
+        for s in (a, b):
+            for k in ("wall_time_s", "real_time_factor"):
+                s.pop(k)
+        assert a == b
+    la, lb = read_csv(local / "study.csv"), read_csv(out / "study.csv")
+    for row in la + lb:
+        row.pop("wall_time_s")
+    assert la == lb
+
+
+def test_unreachable_scheduler_is_one_clear_line(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    path = write(tmp_path, 'base = "paper-example-1"\n[set]\nduration = 1.0\n')
+    rc = coopcl_main(["sweep", str(path), "--out", str(tmp_path / "o"), "--scheduler", f"tcp://127.0.0.1:{port}",
+                      "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--scheduler tcp://127.0.0.1:" in err[0] and "cannot connect" in err[0], err
+
+
+# ------------------------------------------------------------------ SIGINT, --resume, failures
+TEN = """base = "paper-example-1"
+[set]
+duration = 2.0
+[grid]
+"payload.mass" = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 5.5]
+"""
+
+
+def test_sigint_then_resume_loses_nothing_and_repeats_nothing(tmp_path):
+    path = write(tmp_path, TEN)
+    out = tmp_path / "out"
+    study = load_study(path)
+    # A foreground process gets SIGINT from Ctrl-C; a background one would have it ignored.
+    proc = subprocess.Popen([str(BIN / "coopcl"), "sweep", str(path), "--out", str(out), "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while len(glob.glob(str(out / "runs" / "*" / "summary.json"))) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C on a terminal: the whole process group
+        _, err = proc.communicate(timeout=60)
+    finally:
+        _kill_group(proc)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err and "Traceback" not in err
+    done = [s for s in study.runs if is_complete(out, s)]
+    assert 2 <= len(done) < len(study.runs), "the study finished before the interrupt took effect"
+    before = {s.name: (run_folder(out, s) / "summary.json").read_bytes() for s in done}
+    rows = read_csv(out / "study.csv")
+    assert sum(r["status"] == "completed" for r in rows) == len(done) and len(rows) == len(study.runs)
+
+    r = coopcl("sweep", path, "--out", out, "--workers", "2", "--resume", timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert f"{len(study.runs) - len(done)} completed, 0 failed, {len(done)} already complete" in r.stdout
+    ran = [line for line in r.stderr.splitlines() if line.startswith("[")]
+    assert len(ran) == len(study.runs) - len(done)  # none done twice
+    for name, data in before.items():
+        assert (out / "runs" / name / "summary.json").read_bytes() == data, name  # untouched, not re-run
+    rows = read_csv(out / "study.csv")
+    assert [r["run"] for r in rows] == [s.name for s in study.runs]  # none lost
+    assert all(r["status"] == "completed" for r in rows)
+    assert all(is_complete(out, s) for s in study.runs)
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(s.name for s in study.runs)
+
+
+def test_a_diverging_run_is_marked_failed_and_the_others_finish(tmp_path):
+    # M_hat0 = 1e308 overflows M_hat g in the set-point f_d_hat (eq. 11) at the first step.
+    path = write(tmp_path, 'base = "paper-example-1"\n[set]\nduration = 1.0\n[grid]\n'
+                           '"controller.M_hat0" = [0.0, 1e308, 0.5]\n')
+    out = tmp_path / "out"
+    r = coopcl("sweep", path, "--out", out, "--workers", "2", timeout=240)
+    assert r.returncode == 3, r.stderr
+    assert "1 of 3 runs failed" in r.stderr and "Traceback" not in r.stderr
+    rows = read_csv(out / "study.csv")
+    assert [r["status"] for r in rows] == ["completed", "failed", "completed"]
+    assert rows[1]["reason"].startswith("diverged: controller output became non-finite at t = 0 s"), rows[1]
+    s = json.loads((out / rows[1]["folder"] / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["message"] in rows[1]["reason"]
+    assert rows[0]["reason"] == rows[2]["reason"] == ""
