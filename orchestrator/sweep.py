@@ -509,15 +509,15 @@ class _Progress:
         elif self.enabled and skipped:
             print(f"{name}: {skipped} of {total} runs already complete", file=sys.stderr, flush=True)
 
-    def _postfix(self):
-        self.bar.set_postfix_str(f"failed {self.failed}, remaining {self.total - self.done_n}")
+    def _postfix(self, refresh=True):
+        self.bar.set_postfix_str(f"failed {self.failed}, remaining {self.total - self.done_n}", refresh=refresh)
 
     def done(self, run: str, status: str, message: str):
         self.done_n += 1
         self.failed += status != "completed"
         if self.bar is not None:
+            self._postfix(refresh=False)
             self.bar.update(1)
-            self._postfix()
         elif self.enabled:
             why = f": {message}" if message else ""
             print(f"[{self.done_n}/{self.total}] {run} {status}{why} (failed {self.failed}, "

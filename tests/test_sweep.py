@@ -134,6 +134,17 @@ def test_bad_study_is_one_clear_line_and_runs_nothing(tmp_path, capsys, text, ex
     assert not out.exists()
 
 
+def test_dry_run_lists_the_runs_and_runs_nothing(tmp_path, capsys):
+    path = write(tmp_path, SIX)
+    assert coopcl_main(["sweep", str(path), "--dry-run", "--out", str(tmp_path / "o")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == [r.name for r in load_study(path).runs]
+    assert lines[0].split()[1:3] == ["team_size=2", "payload.mass=1.0"]
+    assert not (tmp_path / "o").exists()
+    assert coopcl_main(["sweep", str(path), "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "--workers: only for the local cluster" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ a LocalCluster
 @pytest.fixture(scope="module")
 def local_six(tmp_path_factory, fmu_cache):
@@ -168,6 +179,12 @@ def test_local_cluster_study_csv_matches_run_folders(local_six):
     assert (out / "study_convergence.png").stat().st_size > 10_000
     assert (out / "study_heatmap.png").stat().st_size > 10_000
     assert not list((out / "runs").glob(".*"))
+
+
+def test_a_finished_study_folder_is_not_overwritten_without_resume(local_six, capsys):
+    _, out, _ = local_six
+    assert coopcl_main(["sweep", str(out / "study.toml"), "--out", str(out)]) == 2
+    assert "already holds a study; continue it with --resume" in capsys.readouterr().err
 
 
 def test_a_study_run_equals_the_same_run_in_this_process(local_six, tmp_path):
