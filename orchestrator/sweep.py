@@ -470,11 +470,12 @@ class _client:
         from dask.distributed import Client, LocalCluster
 
         if self.scheduler:
+            # How long to try: dask's distributed.comm.timeouts.connect (30 s unless configured).
             try:
                 if self.scheduler.endswith(".json") and Path(self.scheduler).is_file():
-                    self.client = Client(scheduler_file=self.scheduler, timeout="20s")
+                    self.client = Client(scheduler_file=self.scheduler)
                 else:
-                    self.client = Client(self.scheduler, timeout="20s")
+                    self.client = Client(self.scheduler)
             except (OSError, TimeoutError, ValueError) as exc:
                 raise ScenarioError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
         else:

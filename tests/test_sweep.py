@@ -274,8 +274,11 @@ def test_unreachable_scheduler_is_one_clear_line(tmp_path, capsys):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     path = write(tmp_path, 'base = "paper-example-1"\n[set]\nduration = 1.0\n')
-    rc = coopcl_main(["sweep", str(path), "--out", str(tmp_path / "o"), "--scheduler", f"tcp://127.0.0.1:{port}",
-                      "--quiet"])
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        rc = coopcl_main(["sweep", str(path), "--out", str(tmp_path / "o"), "--scheduler",
+                          f"tcp://127.0.0.1:{port}", "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--scheduler tcp://127.0.0.1:" in err[0] and "cannot connect" in err[0], err
 
