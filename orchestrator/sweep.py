@@ -410,7 +410,7 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
         shutil.rmtree(stale, ignore_errors=True)
     text = study.text
     if not tomllib.loads(text).get("name"):  # so that the copy names the same runs as the original
-        text = f'name = "{study.name}"  # added by coopcl sweep (the original file\'s name)\n' + text
+        text = f"name = {json.dumps(study.name)}  # added by coopcl sweep (the original file's name)\n" + text
     _write_text(out_dir / "study.toml", text)
     result = StudyResult(out_dir=out_dir, total=len(study.runs))
     todo = [s for s in study.runs if not (resume and is_complete(out_dir, s))]
@@ -423,15 +423,17 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
             with _client(workers, scheduler) as client:
                 from dask.distributed import as_completed
 
-                futures = {client.submit(execute_run, s.scenario, pure=False, key=f"coopcl-{s.name}-{os.urandom(4).hex()}"):
-                           s for s in todo}
+                tag = os.urandom(4).hex()
+                futures = {client.submit(execute_run, s.scenario, pure=False, key=f"coopcl-{s.name}-{tag}"): s
+                           for s in todo}
                 try:
-                    for fut in as_completed(futures):
-                        spec = futures[fut]
+                    for fut in as_completed(list(futures)):
+                        spec = futures.pop(fut)  # dropped once stored: the cluster frees its files
                         try:
                             out = fut.result()
                         except Exception as exc:  # the worker died (KilledWorker) or could not unpickle
                             out = {"status": "error", "message": f"{type(exc).__name__}: {exc}", "files": {}}
+                        del fut
                         if out["files"]:
                             _store(out_dir, spec, out["files"])
                         if out["status"] == "completed":
@@ -443,8 +445,7 @@ def run_study(study: Study, out_dir: str | Path, *, workers: int | None = None, 
                         bar.done(spec.name, out["status"], out["message"])
                 except KeyboardInterrupt:
                     result.interrupted = True
-                    for fut in futures:
-                        fut.cancel()
+                    client.cancel(list(futures))  # the runs not yet stored
     except KeyboardInterrupt:  # while the cluster was starting or stopping
         result.interrupted = True
     finally:
