@@ -24,7 +24,7 @@ test: $(STAMP)
 fmu: $(STAMP)
 	$(BIN)/coopcl build-fmu --agents 2 --out build
 
-# Regenerate the committed reference results under results/.
+# Regenerate the committed reference results under results/ (runs and studies; a few minutes).
 results: $(STAMP)
 	$(BIN)/python -m orchestrator.reference results
 

@@ -1,7 +1,8 @@
 """Regenerate the committed reference results: ``python -m orchestrator.reference results``.
 
 Each reference is a full run of a built-in scenario through the FMU, with its log
-decimated (every ``DECIMATE``-th row) to stay under 1 MB, its summary and figures.
+decimated (every ``DECIMATE``-th row) to stay under 1 MB, its summary and figures;
+each reference study keeps its study.toml, study.csv and figures (not its run folders).
 """
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 REFERENCES = ["paper-example-1"]
+STUDIES = ["payload-mass-team-size"]
 DECIMATE = 4  # 0.01 s logging -> 0.04 s rows in the committed log
 
 
@@ -41,5 +43,22 @@ def regenerate(root: Path, names=REFERENCES) -> None:
         print(f"{name}: {out}")
 
 
+def regenerate_studies(root: Path, names=STUDIES, workers: int | None = None) -> None:
+    from .sweep import load_study, run_study
+
+    for name in names:
+        out = root / name
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_study(load_study(name), Path(tmp) / name, workers=workers)
+            if res.failed or res.interrupted:
+                raise SystemExit(f"{name}: {res.failed} runs failed" + (", interrupted" if res.interrupted else ""))
+            for f in ("study.toml", "study.csv", *(p.name for p in res.figures)):
+                shutil.copy2(Path(tmp) / name / f, out / f)
+        print(f"{name}: {out}")
+
+
 if __name__ == "__main__":
-    regenerate(Path(sys.argv[1] if len(sys.argv) > 1 else "results"))
+    root = Path(sys.argv[1] if len(sys.argv) > 1 else "results")
+    regenerate(root)
+    regenerate_studies(root)
