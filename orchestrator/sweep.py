@@ -196,6 +196,7 @@ def _distribution(d, key: str, err) -> tuple[str, float, float]:
     if not isinstance(d, dict) or len(d) != 1:
         raise err(key, f"must be one distribution, e.g. {{uniform = [0.0, 1.0]}} (known: {', '.join(DISTRIBUTIONS)})")
     (kind, args), = d.items()
+    kind = {"log-uniform": "log_uniform", "loguniform": "log_uniform"}.get(kind, kind)
     if kind not in DISTRIBUTIONS:
         raise err(key, f"unknown distribution {kind!r} (known: {', '.join(DISTRIBUTIONS)})")
     if (not isinstance(args, list) or len(args) != 2

@@ -85,6 +85,23 @@ def test_issue_form_expands_reproducibly(tmp_path):
     assert [r.params for r in other.runs] != [r.params for r in a.runs]
 
 
+def test_the_three_distributions(tmp_path):
+    text = ('base = "paper-example-1"\n[random]\nruns = 400\nseed = 1\n"payload.mass" = {log-uniform = [0.5, 5.0]}\n'
+            '"payload.disturbance.0" = {normal = [3.0, 0.5]}\n"payload.disturbance.1" = {uniform = [-1.0, 1.0]}\n')
+    runs = load_study(write(tmp_path, text)).runs
+    import numpy as np
+
+    m = np.array([r.params["payload.mass"] for r in runs])
+    n = np.array([r.params["payload.disturbance.0"] for r in runs])
+    u = np.array([r.params["payload.disturbance.1"] for r in runs])
+    assert m.min() >= 0.5 and m.max() <= 5.0 and abs(np.median(np.log(m)) - np.log(np.sqrt(2.5))) < 0.15
+    assert abs(n.mean() - 3.0) < 0.1 and abs(n.std() - 0.5) < 0.1
+    assert u.min() >= -1.0 and u.max() < 1.0 and abs(u.mean()) < 0.1
+    rng = np.random.default_rng(1)  # the documented order: run by run, keys in file order
+    first = [float(np.exp(rng.uniform(np.log(0.5), np.log(5.0)))), float(rng.normal(3.0, 0.5)), float(rng.uniform(-1, 1))]
+    assert list(runs[0].params.values()) == first
+
+
 def test_team_size_spreads_copies_of_agent_0(tmp_path):
     study = load_study(write(tmp_path, 'base = "paper-example-1"\n[grid]\nteam_size = [1, 2, 3, 4]\n'))
     base = load_scenario("paper-example-1")
