@@ -5,6 +5,7 @@ decimated (every ``DECIMATE``-th row) to stay under 1 MB, its summary and
 figures; then the comparison figures and ``results/README.md``. The short
 references of the regression tests (``tests/reference/``) come from
 ``python -m orchestrator.reference --short tests/reference``.
+Each reference study keeps its study.toml, study.csv and figures (not its run folders).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 REFERENCES = ["paper-example-1", "paper-example-2", "paper-example-1-no-cl", "planar-3-agents",
               "quartic-contact", "excitation-dither", "excitation-none", "noisy-sensors", "payload-pickup",
               "wind-gust", "actuator-saturation"]
+STUDIES = ["payload-mass-team-size"]
 DECIMATE = 4  # 0.01 s logging -> 0.04 s rows in the committed log
 SHORT_DURATION = 2.0  # s, the short regression references
 SHORT_LOG_INTERVAL = 0.05  # s
@@ -113,9 +115,26 @@ def results_readme(root: Path, names) -> str:
     return "\n".join(lines)
 
 
+def regenerate_studies(root: Path, names=STUDIES, workers: int | None = None) -> None:
+    from .sweep import load_study, run_study
+
+    for name in names:
+        out = root / name
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = run_study(load_study(name), Path(tmp) / name, workers=workers)
+            if res.failed or res.interrupted:
+                raise SystemExit(f"{name}: {res.failed} runs failed" + (", interrupted" if res.interrupted else ""))
+            for f in ("study.toml", "study.csv", *(p.name for p in res.figures)):
+                shutil.copy2(Path(tmp) / name / f, out / f)
+        print(f"{name}: {out}")
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
     if args and args[0] == "--short":
         regenerate_short(Path(args[1] if len(args) > 1 else "tests/reference"))
     else:
-        regenerate(Path(args[0] if args else "results"))
+        root = Path(args[0] if args else "results")
+        regenerate(root)
+        regenerate_studies(root)
