@@ -559,7 +559,7 @@ class CLController:
         if active:
             rhs = rhs + self._kh_GcPc
             A = gic + self._kh_GcGc
-        self.theta_c_hat = _spd_solve(A, rhs)
+        self.theta_c_hat = np.linalg.solve(A, rhs)
 
     # ----------------------------------------------------------- accessors
     @property
@@ -570,44 +570,6 @@ class CLController:
     @property
     def gamma_payload(self) -> np.ndarray:
         return np.linalg.inv(self.gamma_inv_c)
-
-
-def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve A x = b for a small symmetric positive-definite A (Cholesky, in Python floats).
-
-    np.linalg.solve has a fixed cost of several microseconds that dominates at 3x3 or 4x4;
-    this is a few hundred float operations. A is Gamma_c^-1 + h k script-G_c: SPD by
-    construction (Gamma_c^-1 is floored at 1/gamma_max).
-    """
-    a = A.tolist()
-    x = b.tolist()
-    n = len(x)
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        Li = L[i]
-        for j in range(i + 1):
-            Lj = L[j]
-            acc = a[i][j]
-            for k in range(j):
-                acc -= Li[k] * Lj[k]
-            if i == j:
-                if not acc > 0.0:
-                    return np.linalg.solve(A, b)  # not SPD after all (cannot happen): let LAPACK say why
-                Li[i] = math.sqrt(acc)
-            else:
-                Li[j] = acc / Lj[j]
-    for i in range(n):  # L y = b
-        acc = x[i]
-        Li = L[i]
-        for k in range(i):
-            acc -= Li[k] * x[k]
-        x[i] = acc / Li[i]
-    for i in range(n - 1, -1, -1):  # L^T x = y
-        acc = x[i]
-        for k in range(i + 1, n):
-            acc -= L[k][i] * x[k]
-        x[i] = acc / L[i][i]
-    return np.array(x)
 
 
 def _first_bad(u: np.ndarray, n: int) -> str:

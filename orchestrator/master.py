@@ -153,6 +153,7 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     wd = scn["watchdog"]
     n_in = 3 + 9 * n
     u = np.zeros(n_in + 3)
+    a = u[3:n_in].reshape(n, 3, 3)  # the agents' measurements, a view into u
     columns = log_columns(n, scn["plant"]["vehicle"])
     row = np.zeros(len(columns))
     log = CsvLog(out_dir / "log.csv", columns)
@@ -187,7 +188,6 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
             if faults.active:
                 faults.before_step(t, plant)
             u[0:3] = vd_of(t)
-            a = u[3:n_in].reshape(n, 3, 3)
             a[:, 0] = plant.pos[:n]
             a[:, 1] = plant.vel[:n]
             a[:, 2] = plant.contact_forces()
@@ -252,16 +252,19 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
 
 def _watchdog(t: float, u: np.ndarray, plant, wd: dict) -> str:
     """Why the run must stop now, or ''. Checks the true state, before any sensor noise."""
-    if not np.all(np.isfinite(u)) or not np.all(np.isfinite(plant.pos)):
+    if not math.isfinite(u.sum() + plant.pos.sum()):  # u holds velocities and forces; pos the rest
         return f"plant state became non-finite at t = {t:.6g} s"
-    z = np.linalg.norm(plant.deflections(), axis=1)
-    if z.max() > wd["max_deflection"]:
-        i = int(np.argmax(z))
-        return (f"contact deflection of agent {i + 1} reached {z[i]:.4g} m > watchdog.max_deflection = "
+    z = plant.deflections()
+    z2 = np.add.reduce(z * z, axis=1)
+    if z2.max() > wd["max_deflection"] ** 2:
+        i = int(np.argmax(z2))
+        return (f"contact deflection of agent {i + 1} reached {math.sqrt(z2[i]):.4g} m > watchdog.max_deflection = "
                 f"{wd['max_deflection']:g} m at t = {t:.6g} s")
-    speed = np.linalg.norm(plant.vel, axis=1)
-    if speed.max() > wd["max_speed"]:
-        j = int(np.argmax(speed))
+    v = plant.vel
+    v2 = np.add.reduce(v * v, axis=1)
+    if v2.max() > wd["max_speed"] ** 2:
+        j = int(np.argmax(v2))
+        speed = np.sqrt(v2)
         who = "payload" if j == plant.n else f"agent {j + 1}"
         return (f"speed of the {who} reached {speed[j]:.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
                 f"at t = {t:.6g} s")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import functools
 import os
 
 import numpy as np
@@ -127,19 +128,24 @@ class PointMassPlant:
 
     # ---------------------------------------------------------------- state
     def _read(self) -> None:
-        pb = self._pb
-        for j, b in enumerate(self.bodies):
-            self.pos[j] = pb.getBasePositionAndOrientation(b)[0]
-            self.vel[j] = pb.getBaseVelocity(b)[0]
+        """Read every body's state, then the deflections and contact forces it implies (once per state)."""
+        bodies = self.bodies
+        get_pos, get_vel = self._pb.getBasePositionAndOrientation, self._pb.getBaseVelocity
+        self.pos[:] = [get_pos(b)[0] for b in bodies]
+        self.vel[:] = [get_vel(b)[0] for b in bodies]
+        z = self.pos[:self.n] - (self.pos[self.n] + self.r)
+        if self.planar:
+            z *= self._mask
+        self._z = z
+        self._f = contact_force(self.cfg.contact_model, self.cfg.stiffness, z)
 
     def deflections(self) -> np.ndarray:
-        """z_i = x_i - (x_c + r_i), (N, 3) (eq. 3)."""
-        z = self.pos[:self.n] - (self.pos[self.n] + self.r)
-        return z * self._mask
+        """z_i = x_i - (x_c + r_i), (N, 3) (eq. 3), at the current state. Read-only."""
+        return self._z
 
     def contact_forces(self) -> np.ndarray:
-        """f_i = grad P(z_i), (N, 3): force of agent i on the payload (eq. 4)."""
-        return contact_force(self.cfg.contact_model, self.cfg.stiffness, self.deflections())
+        """f_i = grad P(z_i), (N, 3): force of agent i on the payload (eq. 4), at the current state. Read-only."""
+        return self._f
 
     def measure(self) -> dict[str, np.ndarray]:
         """What the sensors see at the current time (copies)."""
@@ -167,19 +173,27 @@ class PointMassPlant:
     def advance(self, F: np.ndarray) -> None:
         """Hold the commands F (N, 3) over one communication step."""
         pb = self._pb
-        F = np.asarray(F, dtype=float).reshape(self.n, 3) * self._mask
-        mask = self._mask
+        n = self.n
+        F = np.asarray(F, dtype=float).reshape(n, 3)
+        if self.planar:
+            F = F * self._mask
+        apply, step = pb.applyExternalForce, pb.stepSimulation
         wf = pybullet.WORLD_FRAME
         for _ in range(self.cfg.substeps):
-            f = self.contact_forces()
-            v = (self.vel[:self.n] - self.wind) * mask  # air-relative velocity
-            drag = self.C * np.linalg.norm(v, axis=1, keepdims=True) * v
-            agent_force = F - f - drag  # eq. (8) less gravity, which PyBullet applies
-            payload_force = (f.sum(axis=0) - self.F_d) * mask  # eq. (7) less gravity
+            f = self._f
+            v = self.vel[:n] - self.wind  # air-relative velocity
+            if self.planar:
+                v *= self._mask
+            drag = self.C * np.sqrt(np.add.reduce(v * v, axis=1, keepdims=True)) * v  # C_i |v| v
+            agent_force = (F - f - drag).tolist()  # eq. (8) less gravity, which PyBullet applies
+            payload_force = f.sum(axis=0) - self.F_d  # eq. (7) less gravity
+            if self.planar:
+                payload_force *= self._mask
+            at = self.pos.tolist()
             for i, b in enumerate(self.agents):
-                pb.applyExternalForce(b, -1, agent_force[i].tolist(), self.pos[i].tolist(), wf)
-            pb.applyExternalForce(self.payload, -1, payload_force.tolist(), self.pos[self.n].tolist(), wf)
-            pb.stepSimulation()
+                apply(b, -1, agent_force[i], at[i], wf)
+            apply(self.payload, -1, payload_force.tolist(), at[n], wf)
+            step()
             self._read()
 
 
@@ -190,11 +204,6 @@ class _Client:
         self._client = client
 
     def __getattr__(self, name):
-        fn = getattr(pybullet, name)
-        client = self._client
-
-        def call(*args, **kwargs):
-            return fn(*args, physicsClientId=client, **kwargs)
-
+        call = functools.partial(getattr(pybullet, name), physicsClientId=self._client)  # C-level, no Python frame
         setattr(self, name, call)
         return call
