@@ -17,7 +17,7 @@ from pathlib import Path
 
 REFERENCES = ["paper-example-1", "paper-example-2", "paper-example-1-no-cl", "planar-3-agents",
               "quartic-contact", "excitation-dither", "excitation-none", "noisy-sensors", "payload-pickup",
-              "wind-gust", "actuator-saturation"]
+              "wind-gust", "actuator-saturation", "quadrotor-example-1"]
 STUDIES = ["payload-mass-team-size"]
 DECIMATE = 4  # 0.01 s logging -> 0.04 s rows in the committed log
 SHORT_DURATION = 2.0  # s, the short regression references
@@ -111,8 +111,28 @@ def results_readme(root: Path, names) -> str:
         fd = " / ".join(_pct(p[f"F_d.{c}"].get("rel_error")) for c in "xy")
         lines.append(f"| {name} | {vel:.1e} | {cs} | {fd} | {_pct(p['M']['rel_error'])} | {f:.1e} | {ts} | "
                      f"{_t(p['F_d.x'].get('t_1pct'))} / {_t(p['M']['t_1pct'])} |")
-    lines += ["", "![CL on vs off](cl-comparison.png)", "", "![z excitation](excitation.png)", ""]
+    lines += ["", PAPER_COMPARISON, "", "![CL on vs off](cl-comparison.png)", "", "![z excitation](excitation.png)", ""]
     return "\n".join(lines)
+
+
+PAPER_COMPARISON = """## Against the paper
+
+The paper gives its results as figures only. What they show, what an idealised model of
+its closed loop gives (point masses, exact integrals, RK4 at 0.1 ms: the values of
+`PAPER_NOTES.md`, times to 1 %), and what coopcl measures (times to 1 %, table above):
+
+| | paper (figures) | idealised model | coopcl (PyBullet, FMU, h = 1 ms) |
+|---|---|---|---|
+| ex. 1, velocities (Fig. 2) | converge to [5, 2, 0] m/s, small z transient | | to 1e-2 m/s at 2.3 s; z sink −0.049 m/s until CL on |
+| ex. 1, Ĉ₁ x, y (Fig. 3) | converge quickly after CL turns on at 1 s | 1.1 s, 1.3 s | 1.08 s, 1.37 s |
+| ex. 1, Ĉ₁ z (Fig. 3) | converges, more slowly | 6.3 s | +2.96 % at 20 s (5 % at 5.6 s): sampled-integral bias, falls with h (+0.29 % at 0.5 ms) |
+| ex. 1, F̂_d, M̂_c (Fig. 4) | converge to zero error | about 5 s | 4.83 s, 5.27 s; M̂_c +0.35 % at 20 s (+0.12 % at 0.25 ms) |
+| ex. 1, contact force (Fig. 5) | converges to the set-point | | 3.4e-3 N at 20 s |
+| ex. 2, velocities (Fig. 6) | track v^d of eq. (38) | | below 8e-4 m/s in the constant segments |
+| ex. 2, F̂_d, M̂_c (Fig. 7) | converge | every parameter by about 11.5 s | F̂_d 3.2 s, M̂_c 6.9 s; Ĉ x, y 5.6 s, 7.5 s |
+| ex. 2, Ĉ z | (not shown) | by about 11.5 s | +9.0 % at 25 s: not reproduced at h = 1 ms (+0.20 % at 0.25 ms) |
+| ex. 2, contact force (Fig. 8) | small steady-state error while v^d varies | M_c v̇^d / N in the ramps | −0.752 N, −0.301 N in the deceleration ramp; 4e-3 N once v^d is constant |
+"""
 
 
 def regenerate_studies(root: Path, names=STUDIES, workers: int | None = None) -> None:
