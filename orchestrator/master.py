@@ -212,7 +212,7 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 if extras is not None:
                     row[o_extra:] = extras()
                 log.append(row)
-            if not np.all(np.isfinite(y)):
+            if not math.isfinite(y.sum()):  # one reduction: NaN and inf propagate
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
                 break
             if k < steps:
