@@ -17,11 +17,15 @@ Units: SI throughout (m, m/s, N, kg, s). Frame: the inertial frame, z up.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+import copy
+import io
+import json
 import math
 
 import numpy as np
 
-__all__ = ["ControllerConfig", "CLController", "ConfigError", "signal_names"]
+__all__ = ["ControllerConfig", "CLController", "ConfigError", "signal_names", "state_to_bytes", "state_from_bytes",
+           "signal_table", "parameter_table"]
 
 
 class ConfigError(ValueError):
@@ -89,8 +93,9 @@ class ControllerConfig:
         for i, c in enumerate(self.C_hat0):
             for j, v in enumerate(c):
                 _check(f"agent[{i + 1}].C_hat0.{'xyz'[j]}", v)
-        for j, v in enumerate(self.theta_c_hat0):
-            _check(f"theta_c_hat0[{j}]", v)
+        for name, v in zip(("payload.F_d_hat0.x", "payload.F_d_hat0.y", "payload.F_d_hat0.z", "payload.M_hat0"),
+                           self.theta_c_hat0):
+            _check(name, v)
         for name in ("mu_agent", "mu_payload", "alpha_agent", "alpha_payload", "beta_agent",
                      "beta_payload", "gamma0_agent", "gamma0_payload", "gamma_max", "tau"):
             _check(name, getattr(self, name), positive=True)
@@ -136,6 +141,51 @@ def signal_names(n_agents: int) -> tuple[list[str], list[str]]:
     outputs.append("payload.lambda_min")
     outputs.append("cl_active")
     return inputs, outputs
+
+
+_SIGNAL_UNITS = {"v_d": "m/s", "pos": "m", "vel": "m/s", "f": "N", "F": "N", "C_hat": "kg/m", "f_d_hat": "N",
+                 "F_d_hat": "N", "M_hat": "kg"}
+_SIGNAL_DESCRIPTIONS = {
+    "v_d": "desired velocity v^d(t)",
+    "pos": "measured position x_{i} of agent {i}",
+    "vel": "measured velocity x_{i}' of agent {i}",
+    "f": "measured contact force f_{i} = grad P_{i}(z_{i}) that agent {i} exerts on the payload (eq. 4)",
+    "F": "control force F_{i} of agent {i} (eq. 12), to hold over [t, t+h)",
+    "C_hat": "drag-coefficient estimate theta_hat_{i} of agent {i} at t (eq. 14)",
+    "f_d_hat": "contact-force set-point estimate f_hat_{i}^d of agent {i} (eq. 11)",
+    "F_d_hat": "payload disturbance estimate (theta_hat_c, eq. 22)",
+}
+
+
+def signal_table(n_agents: int) -> list[tuple[str, str, str, str]]:
+    """Every FMU input and output as (name, causality, unit, description), in value-vector order.
+
+    One table serves the FMU's model description, ``coopcl fmu-info`` and the README.
+    """
+    ins, outs = signal_names(n_agents)
+    rows = []
+    for causality, names in (("input", ins), ("output", outs)):
+        for name in names:
+            rows.append((name, causality, *_signal_unit_and_description(name)))
+    return rows
+
+
+def _signal_unit_and_description(name: str) -> tuple[str, str]:
+    if name == "payload.M_hat":
+        return "kg", "payload mass estimate M_hat_c (theta_hat_c, eq. 22)"
+    if name == "payload.lambda_min":
+        return "", "smallest eigenvalue of the payload history-stack matrix script-G_c (eqs. 18, 23; mixed units)"
+    if name.endswith("lambda_min"):
+        i = name[len("agent["):name.index("]")]
+        return "m4/s2", f"smallest eigenvalue of the history-stack matrix script-G_{i} of agent {i} (eq. 18)"
+    if name == "cl_active":
+        return "", "1 once the concurrent-learning terms are switched on (t >= t_collect), else 0"
+    parts = name.split(".")
+    key = parts[0] if parts[0] == "v_d" else parts[-2]
+    i = name[len("agent["):name.index("]")] if name.startswith("agent[") else ""
+    if parts[0] == "payload" and key == "vel":
+        return "m/s", f"measured payload velocity x_c', {parts[-1]}"
+    return _SIGNAL_UNITS[key], _SIGNAL_DESCRIPTIONS[key].format(i=i) + f", {parts[-1]}"
 
 
 class CLController:
@@ -199,6 +249,7 @@ class CLController:
         # Row layout: [CH (N d), CY (N d), v (N d), Cf_sum (d), v_c (d), t]
         self._row_len = 3 * n * d + 2 * d + 1
         self._ring: np.ndarray | None = None
+        self._n_win: int | None = None  # tau / h, fixed by the first step
         self._k = 0
         self._h: float | None = None
         self._prev: tuple | None = None  # (F/m, f/m, Y/m, f_sum) of the previous sample
@@ -406,6 +457,40 @@ class CLController:
             A = gic + kh * self.sum_GcGc
         self.theta_c_hat = np.linalg.solve(A, rhs)
 
+    # ------------------------------------------------------ save / restore
+    # Every attribute that step() reads or writes. tests/test_core.py checks that
+    # this list covers every attribute of a stepped controller, so a new piece of
+    # state cannot be left out of a saved state.
+    STATE_ATTRIBUTES = (
+        "m", "K", "theta_hat", "theta_c_hat", "gamma_inv", "gamma_inv_c", "_gic_lower", "Y_f", "grav",
+        "stack_G", "stack_R", "stack_count", "stack_changed_at", "sum_GG", "sum_GR", "lambda_min", "lambda_max",
+        "stack_Gc", "stack_Pc", "stack_count_c", "stack_changed_at_c", "sum_GcGc", "sum_GcPc",
+        "lambda_min_c", "lambda_max_c", "_row_len", "_ring", "_n_win", "_k", "_h", "_prev", "_cum",
+        "cl_active", "_out",
+    )
+
+    def get_state(self) -> dict:
+        """The whole internal state as plain data (a deep copy): config, history stacks,
+        Gamma, window-integral buffers, step counter and timers.
+
+        ``set_state`` on any controller, or ``state_from_bytes(state_to_bytes(s))``,
+        restores it exactly: the next steps give bit-identical outputs.
+        """
+        values = {name: _copy_value(getattr(self, name)) for name in self.STATE_ATTRIBUTES}
+        return {"format": _STATE_FORMAT, "config": copy.deepcopy(self.config.as_dict()), "values": values}
+
+    def set_state(self, state: dict) -> None:
+        """Restore a state from :meth:`get_state` (the state is copied, never shared)."""
+        if not isinstance(state, dict) or state.get("format") != _STATE_FORMAT:
+            raise ValueError(f"state: not a coopcl controller state of format {_STATE_FORMAT}")
+        values = state["values"]
+        missing = [name for name in self.STATE_ATTRIBUTES if name not in values]
+        if missing:
+            raise ValueError(f"state: lacks {missing[0]}")
+        self.__init__(ControllerConfig(**copy.deepcopy(state["config"])))
+        for name in self.STATE_ATTRIBUTES:
+            setattr(self, name, _copy_value(values[name]))
+
     # ----------------------------------------------------------- accessors
     @property
     def gamma_agents(self) -> np.ndarray:
@@ -415,6 +500,74 @@ class CLController:
     @property
     def gamma_payload(self) -> np.ndarray:
         return np.linalg.inv(self.gamma_inv_c)
+
+
+_STATE_FORMAT = 1
+
+
+def _copy_value(v):
+    if isinstance(v, np.ndarray):
+        return v.copy()
+    if isinstance(v, tuple):
+        return tuple(_copy_value(x) for x in v)
+    return v
+
+
+def state_to_bytes(state) -> bytes:
+    """Serialise plain data (dicts with str keys, lists, tuples, numpy arrays, numbers, str, None).
+
+    Arrays go into an ``.npz`` archive bit for bit; everything else into one JSON
+    document inside it (floats round-trip exactly, infinities included). No pickle,
+    so loading a state never runs code.
+    """
+    arrays: list[np.ndarray] = []
+    doc = json.dumps(_encode(state, arrays), allow_nan=True).encode("utf-8")
+    buf = io.BytesIO()
+    np.savez(buf, __json__=np.frombuffer(doc, dtype=np.uint8), **{f"a{i}": a for i, a in enumerate(arrays)})
+    return buf.getvalue()
+
+
+def state_from_bytes(data: bytes):
+    """The inverse of :func:`state_to_bytes`."""
+    with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    doc = json.loads(arrays.pop("__json__").tobytes().decode("utf-8"))
+    return _decode(doc, arrays)
+
+
+def _encode(obj, arrays: list):
+    if isinstance(obj, np.ndarray):
+        arrays.append(obj)
+        return {"__array__": len(arrays) - 1}
+    if isinstance(obj, tuple):
+        return {"__tuple__": [_encode(x, arrays) for x in obj]}
+    if isinstance(obj, list):
+        return [_encode(x, arrays) for x in obj]
+    if isinstance(obj, dict):
+        if not all(isinstance(k, str) for k in obj) or "__array__" in obj or "__tuple__" in obj:
+            raise TypeError("state: dict keys must be plain strings")
+        return {k: _encode(v, arrays) for k, v in obj.items()}
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"state: cannot serialise a {type(obj).__name__}")
+
+
+def _decode(obj, arrays: dict):
+    if isinstance(obj, dict):
+        if "__array__" in obj:
+            return arrays[f"a{obj['__array__']}"]
+        if "__tuple__" in obj:
+            return tuple(_decode(x, arrays) for x in obj["__tuple__"])
+        return {k: _decode(v, arrays) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode(x, arrays) for x in obj]
+    return obj
 
 
 def _first_bad(u: np.ndarray, n: int) -> str:

@@ -89,3 +89,56 @@ def test_non_finite_input_names_the_signal():
     u[7] = np.nan  # agent[1].vel.y
     with pytest.raises(ValueError, match=r"agent\[1\]\.vel\.y"):
         ctl.step(0.0, 1e-3, u)
+
+
+def excited_inputs(n, t):
+    """Smooth, persistently exciting measurements at t (no plant): enough to fill and churn the stacks."""
+    u = np.zeros(3 + 9 * n + 3)
+    u[:3] = [5.0 * (1 - math.exp(-t)), 2.0 * (1 - math.exp(-t)), 0.0]
+    a = u[3:3 + 9 * n].reshape(n, 3, 3)
+    for i in range(n):
+        a[i, 1] = u[:3] + 0.1 * np.sin(np.array([3.0, 5.0, 7.0]) * t + i)
+        a[i, 0] = t * u[:3]
+        a[i, 2] = [3.0 + math.sin(2 * t + i), 1.0 + math.cos(3 * t), 7.0 + 0.5 * math.sin(t)]
+    u[3 + 9 * n:] = u[:3] + 0.05 * np.cos(np.array([2.0, 3.0, 4.0]) * t)
+    return u
+
+
+def test_state_covers_every_attribute():
+    ctl = CLController(ControllerConfig(n_agents=2))
+    for k in range(300):
+        ctl.step(k * 1e-3, 1e-3, excited_inputs(2, k * 1e-3))
+    structural = {"config", "n", "d", "n_inputs", "n_outputs"}  # fixed by the config, rebuilt by set_state
+    assert set(vars(ctl)) - structural == set(CLController.STATE_ATTRIBUTES)
+
+
+@pytest.mark.parametrize("through_bytes", [False, True])
+def test_state_restore_replays_bit_for_bit(through_bytes):
+    """Save at 3 s (stacks full, CL on), run to 5 s; restore into a fresh controller, run again: same bytes."""
+    from controller_fmu.core import state_from_bytes, state_to_bytes
+
+    h = 1e-3
+    ctl = CLController(ControllerConfig(n_agents=2))
+    for k in range(3000):
+        ctl.step(k * h, h, excited_inputs(2, k * h))
+    state = ctl.get_state()
+    assert ctl.cl_active and ctl.stack_count_c == 10 and ctl.lambda_min_c > 0
+    first = np.array([ctl.step(k * h, h, excited_inputs(2, k * h)).copy() for k in range(3000, 5000)])
+    other = CLController(ControllerConfig(n_agents=1))  # any controller: the state carries the config
+    other.set_state(state_from_bytes(state_to_bytes(state)) if through_bytes else state)
+    second = np.array([other.step(k * h, h, excited_inputs(2, k * h)).copy() for k in range(3000, 5000)])
+    assert first.tobytes() == second.tobytes()
+    # The saved state is a copy: stepping on did not change it, so it replays a second time too.
+    ctl.set_state(state)
+    third = np.array([ctl.step(k * h, h, excited_inputs(2, k * h)).copy() for k in range(3000, 5000)])
+    assert third.tobytes() == first.tobytes()
+
+
+def test_state_rejects_foreign_data():
+    from controller_fmu.core import state_to_bytes
+
+    ctl = CLController(ControllerConfig(n_agents=1))
+    with pytest.raises(ValueError, match="state"):
+        ctl.set_state({"format": 99})
+    with pytest.raises(TypeError):
+        state_to_bytes({"x": object()})
