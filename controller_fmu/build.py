@@ -3,18 +3,39 @@
 The FMU is generated from ``slave_template.py`` and ships a copy of
 ``core.py``. Module names inside the FMU carry a hash of the sources, so an FMU
 never shares a module with another FMU or with the host's coopcl.
+
+pythonfmu 0.7 writes no units (its ``Real`` has no ``unit`` attribute), so the
+model description is post-processed here: ``UnitDefinitions`` with SI base-unit
+exponents, a ``unit`` on every Real that has one (from the one signal and
+parameter table in ``core.py``), and ``generationTool`` naming coopcl and
+pythonfmu with their versions.
+
+On Linux the FMU's binary is coopcl's status shim (``status_shim.c``, compiled
+here with the system C compiler, ``$CC`` or ``cc``) in front of pythonfmu's
+library, so that an error the slave logs comes back as fmi2Error (see
+docs/decisions.md, "FMI conventions"). The Windows binary is pythonfmu's own.
 """
 from __future__ import annotations
 
 import hashlib
 import os
+import shutil
+import subprocess
 import sys
 import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-__all__ = ["build_fmu", "cached_fmu", "fmu_digest", "fmu_file_name"]
+__all__ = ["build_fmu", "cached_fmu", "fmu_digest", "fmu_file_name", "model_identifier", "BuildError"]
+
+INNER_LIBRARY = "pythonfmu-export.so"  # pythonfmu's binary, beside the shim (name fixed in status_shim.c)
+
+
+class BuildError(RuntimeError):
+    """The FMU cannot be built on this machine; the message says why."""
 
 
 def _version() -> str:
@@ -29,7 +50,7 @@ def _version() -> str:
 def fmu_digest(n_agents: int) -> str:
     """A hash of everything that goes into the FMU for this N."""
     h = hashlib.sha256()
-    for name in ("core.py", "slave_template.py", "build.py"):
+    for name in ("core.py", "slave_template.py", "build.py", "status_shim.c"):
         h.update((HERE / name).read_bytes())
     h.update(f"N={n_agents};v={_version()}".encode())
     try:
@@ -43,6 +64,10 @@ def fmu_digest(n_agents: int) -> str:
 
 def fmu_file_name(n_agents: int) -> str:
     return f"coopcl_controller_n{n_agents}.fmu"
+
+
+def model_identifier(n_agents: int) -> str:
+    return f"coopcl_controller_n{n_agents}"
 
 
 def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
@@ -66,7 +91,8 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
         script = (HERE / "slave_template.py").read_text()
         script = (script.replace("@CORE_MODULE@", core_module)
                   .replace("@N_AGENTS@", str(int(n_agents)))
-                  .replace("@VERSION@", _version()))
+                  .replace("@VERSION@", _version())
+                  .replace("@MODEL_NAME@", model_identifier(n_agents)))
         script_file = src / f"{script_module}.py"
         script_file.write_text(script)
         doc = tmp / "documentation"
@@ -76,7 +102,8 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
         try:
             tmp_fmu = tmp / dest.name
             FmuBuilder.build_FMU(script_file, dest=tmp_fmu, project_files=[core_file],
-                                 documentation_folder=doc, canHandleVariableCommunicationStepSize=False)
+                                 documentation_folder=doc, canHandleVariableCommunicationStepSize=False,
+                                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         finally:
             # The builder imports the script to read its model description; drop those
             # modules and the temporary path so this process stays clean.
@@ -85,7 +112,10 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
                     del sys.modules[name]
             while str(src) in sys.path:
                 sys.path.remove(str(src))
-        os.replace(tmp_fmu, dest)  # never a half-written FMU under the final name
+        shim = _compile_shim(tmp) if sys.platform.startswith("linux") else None
+        final = tmp / "final.fmu"
+        _rewrite_fmu(tmp_fmu, final, n_agents, shim)
+        os.replace(final, dest)  # never a half-written FMU under the final name
     return dest
 
 
@@ -99,13 +129,93 @@ def cached_fmu(n_agents: int, cache_dir: str | os.PathLike | None = None) -> Pat
     return path
 
 
-def _documentation(n_agents: int) -> str:
-    from .core import parameter_table, signal_names
+# SI base-unit exponents of every unit the FMU uses (FMI 2.0, section 2.2.2).
+UNITS = {
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "s": {"s": 1}, "1/s": {"s": -1},
+    "kg": {"kg": 1}, "kg/m": {"kg": 1, "m": -1}, "N": {"kg": 1, "m": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},
+    "m4/s2": {"m": 4, "s": -2},
+}
 
-    ins, outs = signal_names(n_agents)
-    rows = "".join(f"<tr><td>{n}</td><td>{t}</td><td>{u}</td><td>{d}</td></tr>"
-                   for n, t, u, d, _ in parameter_table(n_agents))
+
+def variable_units(n_agents: int) -> dict[str, str]:
+    """The unit of every FMU variable that has one, by name."""
+    from .core import parameter_table, signal_table
+
+    units = {name: unit for name, _, unit, _ in signal_table(n_agents) if unit}
+    units.update({name: unit for name, _, unit, _, _ in parameter_table(n_agents) if unit})
+    return units
+
+
+def _model_description(xml: bytes, n_agents: int) -> bytes:
+    import pythonfmu
+
+    root = ET.fromstring(xml)
+    root.set("generationTool", f"coopcl {_version()} (pythonfmu {pythonfmu.__version__})")
+    units = variable_units(n_agents)
+    unknown = sorted(set(units.values()) - set(UNITS))
+    if unknown:
+        raise ValueError(f"unit {unknown[0]!r} has no definition in controller_fmu.build.UNITS")
+    defs = ET.Element("UnitDefinitions")
+    for name in sorted(set(units.values())):
+        ET.SubElement(ET.SubElement(defs, "Unit", name=name), "BaseUnit",
+                      {k: str(v) for k, v in UNITS[name].items()})
+    # FMI 2.0 element order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, ...
+    cosim = root.find("CoSimulation")
+    root.insert(list(root).index(cosim) + 1, defs)
+    for var in root.iter("ScalarVariable"):
+        unit = units.get(var.get("name"))
+        real = var.find("Real")
+        if unit and real is not None:
+            real.set("unit", unit)
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def _compile_shim(tmp: Path) -> Path:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        raise BuildError("build-fmu: no C compiler found (set CC, or install gcc): the FMU's status shim "
+                         "(controller_fmu/status_shim.c) is compiled on Linux")
+    out = tmp / "status_shim.so"
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", "-Wextra",
+           "-o", str(out), str(HERE / "status_shim.c"), "-ldl"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise BuildError(f"build-fmu: compiling the status shim failed ({' '.join(cmd)}):\n{res.stderr.strip()}")
+    return out
+
+
+def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None) -> None:
+    """Copy the FMU made by pythonfmu: model description completed, shim in front of pythonfmu's binary."""
+    linux_binary = f"binaries/linux64/{model_identifier(n_agents)}.so"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+        names = zin.namelist()
+        if shim is not None and linux_binary not in names:
+            raise BuildError(f"build-fmu: pythonfmu wrote no {linux_binary}")
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = _model_description(data, n_agents)
+            if info.filename == linux_binary and shim is not None:
+                zout.writestr(f"binaries/linux64/{INNER_LIBRARY}", data)
+                data = shim.read_bytes()
+            zout.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED)
+
+
+def _documentation(n_agents: int) -> str:
+    from html import escape
+
+    from .core import parameter_table, signal_table
+
+    def table(rows):
+        head = "<tr><th>name</th><th>causality</th><th>type</th><th>unit</th><th>meaning</th></tr>"
+        body = "".join("<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+        return f"<table>{head}{body}</table>"
+
+    signals = [(n, c, "Real", u, d) for n, c, u, d in signal_table(n_agents)]
+    params = [(n, "parameter", t, u, d) for n, t, u, d, _ in parameter_table(n_agents)]
     return ("<html><body><h1>coopcl concurrent-learning controller</h1>"
-            f"<p>N = {n_agents} agents. Inputs: {', '.join(ins)}.</p><p>Outputs: {', '.join(outs)}.</p>"
-            "<h2>Parameters</h2><table><tr><th>name</th><th>type</th><th>unit</th><th>meaning</th></tr>"
-            f"{rows}</table></body></html>")
+            f"<p>N = {n_agents} agents. FMI 2.0 Co-Simulation, fixed communication step. The row a master "
+            "logs at t_k holds the inputs set at t_k and the outputs read after doStep(t_k, h).</p>"
+            "<p>Runs on the host's Python interpreter, which needs numpy.</p>"
+            f"<h2>Signals</h2>{table(signals)}<h2>Parameters</h2>{table(params)}</body></html>")

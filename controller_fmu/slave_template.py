@@ -9,90 +9,73 @@ Value references: inputs first, then outputs, then parameters. All Real values
 live in one numpy array indexed by value reference; ``get_real`` and
 ``set_real`` are overridden to index it in bulk (pythonfmu's per-variable
 getters are slow).
+
+Errors (docs/decisions.md, "FMI conventions"): a bad parameter, a bad step size
+or a non-finite input is logged with status fmi2Error naming the variable, and
+the call returns normally (``do_step`` returns False). pythonfmu 0.7 alone would
+report that as fmi2OK / fmi2Discard; the status shim that ``coopcl build-fmu``
+puts in front of pythonfmu's binary turns a call that logged an error into
+fmi2Error. Python exceptions are never let through: pythonfmu turns them into
+fmi2Fatal and frees the Python object behind the instance.
+
+FMU state: ``_get_fmu_state`` returns a deep copy of everything (the value
+array, the integer parameters and the controller's whole internal state), so
+fmi2GetFMUstate / fmi2SetFMUstate and the serialisation functions cover the
+history stacks, Gamma, the window-integral buffers and the timers.
 """
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
-from pythonfmu import Boolean, Integer, Real
 
 import @CORE_MODULE@ as core
 
 N_AGENTS = @N_AGENTS@
 COOPCL_VERSION = "@VERSION@"
-_UNITS = {"pos": "m", "vel": "m/s", "f": "N", "F": "N", "C_hat": "kg/m", "f_d_hat": "N", "F_d_hat": "N"}
-
-
-def _unit(name):
-    if name.startswith("v_d."):
-        return "m/s"
-    if name.endswith("M_hat"):
-        return "kg"
-    parts = name.split(".")
-    return _UNITS.get(parts[-2], "") if len(parts) >= 3 else ""
-
-
-_DESCRIPTIONS = {
-    "v_d": "desired velocity v^d(t)",
-    "pos": "measured position x_i",
-    "vel": "measured velocity",
-    "f": "measured contact force f_i = grad P_i(z_i) that agent i exerts on the payload (eq. 4)",
-    "F": "control force F_i (eq. 12), to hold over [t, t+h)",
-    "C_hat": "drag-coefficient estimate theta_hat_i at t (eq. 14)",
-    "f_d_hat": "contact-force set-point estimate f_hat_i^d (eq. 11)",
-    "F_d_hat": "payload disturbance estimate (theta_hat_c, eq. 22)",
-}
-
-
-def _describe(name):
-    if name == "payload.M_hat":
-        return "payload mass estimate M_hat_c (theta_hat_c, eq. 22)"
-    if name.endswith("lambda_min"):
-        return "smallest eigenvalue of the history-stack matrix (eq. 18)"
-    if name == "cl_active":
-        return "1 once the concurrent-learning terms are switched on, else 0"
-    parts = name.split(".")
-    key = parts[0] if parts[0] == "v_d" else parts[-2]
-    return _DESCRIPTIONS.get(key, name) + ", " + parts[-1]
+STATE_FORMAT = "coopcl-fmu-state-1"
 
 
 class CoopclController(Fmi2Slave):
     author = "coopcl developers"
     license = "MIT"
     version = COOPCL_VERSION
-    description = (f"Concurrent-learning adaptive controller for {N_AGENTS} agents cooperatively carrying "
-                   "a payload of unknown mass under unknown drag (Thapa, Self, Kamalapurkar, Bai). "
-                   "Runs on the host's Python interpreter; needs numpy.")
+    description = (f"coopcl {COOPCL_VERSION}: concurrent-learning adaptive controller for {N_AGENTS} agent(s) "
+                   "cooperatively carrying a payload of unknown mass under unknown drag (Thapa, Self, Kamalapurkar, "
+                   "Bai, eqs. 11-25). Inputs: measurements at t; outputs: the forces to hold over [t, t+h) and the "
+                   "estimates at t. Fixed communication step. Runs on the host's Python interpreter (>= 3.10) "
+                   "with numpy (>= 1.26) installed.")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.modelName = "@MODEL_NAME@"  # also the modelIdentifier: names the FMU's binaries
         self.inputs, self.outputs = core.signal_names(N_AGENTS)
         self.n_in, self.n_out = len(self.inputs), len(self.outputs)
-        self.config = core.ControllerConfig(n_agents=N_AGENTS)
         self.table = core.parameter_table(N_AGENTS)
-        n_real = self.n_in + self.n_out + len(self.table)
-        self._real = np.zeros(n_real)
-        self._param_vr = []
-        for name in self.inputs:
-            self.register_variable(Real(name, causality=Fmi2Causality.input, description=_describe(name),
-                                        getter=lambda: 0.0, setter=lambda v: None), nested=False)
-        for name in self.outputs:
-            self.register_variable(Real(name, causality=Fmi2Causality.output, initial=Fmi2Initial.exact,
-                                        description=_describe(name), getter=lambda: 0.0), nested=False)
+        self._real = np.zeros(self.n_in + self.n_out + len(self.table))
         self._ints = {}
-        for name, kind, unit, desc, path in self.table:
+        self._param_vr = []
+        self._error = None  # why this instance cannot step (a bad parameter), or None
+        for name, causality, _unit, desc in core.signal_table(N_AGENTS):
+            if causality == "input":
+                var = Real(name, causality=Fmi2Causality.input, description=desc,
+                           getter=lambda: 0.0, setter=lambda v: None)
+            else:
+                var = Real(name, causality=Fmi2Causality.output, initial=Fmi2Initial.exact, description=desc,
+                           getter=lambda: 0.0)
+            self.register_variable(var, nested=False)
+        defaults = core.ControllerConfig(n_agents=N_AGENTS)
+        for name, kind, _unit, desc, path in self.table:
             vr = len(self.vars)
-            value = core.get_parameter(self.config, path)
-            desc = desc + (f" [{unit}]" if unit else "")
+            value = core.get_parameter(defaults, path)
+            common = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          initial=Fmi2Initial.exact, description=desc)
             if kind == "Real":
                 self._real[vr] = value
-                var = Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                           initial=Fmi2Initial.exact, description=desc, getter=lambda: 0.0, setter=lambda v: None)
+                var = Real(name, getter=lambda: 0.0, setter=lambda v: None, **common)
             else:
-                self._ints[vr] = value
+                self._ints[vr] = int(value)
                 cls = Integer if kind == "Integer" else Boolean
-                var = cls(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                          initial=Fmi2Initial.exact, description=desc,
-                          getter=(lambda vr=vr: self._ints[vr]), setter=(lambda v, vr=vr: self._ints.__setitem__(vr, v)))
+                var = cls(name, getter=(lambda vr=vr: self._ints[vr]),
+                          setter=(lambda v, vr=vr: self._ints.__setitem__(vr, int(v))), **common)
             self.register_variable(var, nested=False)
             self._param_vr.append((vr, kind, path))
         self.controller = None
@@ -104,6 +87,9 @@ class CoopclController(Fmi2Slave):
     def set_real(self, vrs, values):
         self._real[vrs] = values
 
+    def _error_message(self, text):
+        self.log(text, Fmi2Status.error, "logStatusError")
+
     def _configure(self):
         cfg = core.ControllerConfig(n_agents=N_AGENTS)
         for vr, kind, path in self._param_vr:
@@ -114,23 +100,59 @@ class CoopclController(Fmi2Slave):
             else:
                 value = bool(self._ints[vr])
             core.set_parameter(cfg, path, value)
-        cfg.validate()
-        self.controller = core.CLController(cfg)
+        self.controller = core.CLController(cfg)  # validates every parameter, naming the first bad one
 
     def exit_initialization_mode(self):
         try:
             self._configure()
-        except Exception as exc:
-            self.log(f"invalid parameter: {exc}", Fmi2Status.error)
-            raise
+            self._error = None
+        except core.ConfigError as exc:
+            self.controller = None
+            self._error = f"invalid parameter {exc}"
+            self._error_message(self._error)
 
     def do_step(self, current_time, step_size):
-        if self.controller is None:
-            self._configure()
+        if self.controller is None and self._error is None:
+            self.exit_initialization_mode()
+        if self._error is not None:
+            self._error_message(f"doStep at t={current_time!r}: cannot step: {self._error}")
+            return False
         try:
             y = self.controller.step(current_time, step_size, self._real[:self.n_in])
-        except Exception as exc:
-            self.log(f"doStep at t={current_time!r}: {exc}", Fmi2Status.error)
+        except Exception as exc:  # ConfigError (step size) or ValueError (non-finite input), by name
+            self._error_message(f"doStep at t={current_time!r}: {exc}")
             return False
         self._real[self.n_in:self.n_in + self.n_out] = y
         return True
+
+    # FMU state: everything, as plain data (see core.CLController.get_state).
+    def _get_fmu_state(self):
+        return {
+            "format": STATE_FORMAT,
+            "real": self._real.copy(),
+            "ints": [[vr, v] for vr, v in self._ints.items()],
+            "error": self._error,
+            "controller": None if self.controller is None else self.controller.get_state(),
+        }
+
+    def _set_fmu_state(self, state):
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            self._error_message("fmi2SetFMUstate: not a state of this FMU")
+            return
+        self._real[:] = state["real"]
+        self._ints = {int(vr): int(v) for vr, v in state["ints"]}
+        self._error = state["error"]
+        if state["controller"] is None:
+            self.controller = None
+        else:
+            if self.controller is None:
+                self.controller = core.CLController(core.ControllerConfig(n_agents=N_AGENTS))
+            self.controller.set_state(state["controller"])
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return core.state_to_bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        return core.state_from_bytes(data)

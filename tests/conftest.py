@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import copy
+import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 HERE = Path(__file__).resolve().parent
@@ -40,3 +42,30 @@ def example1():
 
 def scenario_file(name: str) -> Path:
     return HERE / "scenarios" / f"{name}.toml"
+
+
+@pytest.fixture(scope="session")
+def recorded_example1(fmu2, tmp_path_factory):
+    """A 3 s run of paper example 1 through the FMU, logged at every step (1 ms): the replay script."""
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario
+
+    scn = copy.deepcopy(load_scenario("paper-example-1"))
+    scn["duration"] = 3.0
+    out = tmp_path_factory.mktemp("example1-every-step")
+    res = run_scenario(scn, out, controller="fmu", fmu_path=fmu2, log_every_step=True)
+    assert res.status == "completed"
+    return out
+
+
+def excited_inputs(n: int, t: float) -> np.ndarray:
+    """Smooth, persistently exciting measurements at t (no plant): enough to fill and churn the stacks."""
+    u = np.zeros(3 + 9 * n + 3)
+    u[:3] = [5.0 * (1 - math.exp(-t)), 2.0 * (1 - math.exp(-t)), 0.0]
+    a = u[3:3 + 9 * n].reshape(n, 3, 3)
+    for i in range(n):
+        a[i, 1] = u[:3] + 0.1 * np.sin(np.array([3.0, 5.0, 7.0]) * t + i)
+        a[i, 0] = t * u[:3]
+        a[i, 2] = [3.0 + math.sin(2 * t + i), 1.0 + math.cos(3 * t), 7.0 + 0.5 * math.sin(t)]
+    u[3 + 9 * n:] = u[:3] + 0.05 * np.cos(np.array([2.0, 3.0, 4.0]) * t)
+    return u

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from controller_fmu.core import CLController, ConfigError, ControllerConfig, signal_names
+from conftest import excited_inputs
 
 
 def inputs(n, v_d, pos, vel, f, v_c):
@@ -90,18 +91,6 @@ def test_non_finite_input_names_the_signal():
     with pytest.raises(ValueError, match=r"agent\[1\]\.vel\.y"):
         ctl.step(0.0, 1e-3, u)
 
-
-def excited_inputs(n, t):
-    """Smooth, persistently exciting measurements at t (no plant): enough to fill and churn the stacks."""
-    u = np.zeros(3 + 9 * n + 3)
-    u[:3] = [5.0 * (1 - math.exp(-t)), 2.0 * (1 - math.exp(-t)), 0.0]
-    a = u[3:3 + 9 * n].reshape(n, 3, 3)
-    for i in range(n):
-        a[i, 1] = u[:3] + 0.1 * np.sin(np.array([3.0, 5.0, 7.0]) * t + i)
-        a[i, 0] = t * u[:3]
-        a[i, 2] = [3.0 + math.sin(2 * t + i), 1.0 + math.cos(3 * t), 7.0 + 0.5 * math.sin(t)]
-    u[3 + 9 * n:] = u[:3] + 0.05 * np.cos(np.array([2.0, 3.0, 4.0]) * t)
-    return u
 
 
 def test_state_covers_every_attribute():

@@ -1,0 +1,347 @@
+"""The controller FMU as a product (issue 5): self-describing, stateful, replayable in other
+masters, several instances per process, and fmi2Error (never a silent NaN) for bad calls."""
+import ctypes
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import excited_inputs
+from controller_fmu.build import UNITS, build_fmu, cached_fmu
+from controller_fmu.core import CLController, ControllerConfig, get_parameter, parameter_table, signal_table
+from orchestrator.controllers import ControllerError, FmuController
+
+FMI2_ERROR = 3
+H = 1e-3
+
+
+@pytest.fixture(scope="session")
+def fmu1(fmu_cache):
+    return cached_fmu(1)
+
+
+# ------------------------------------------------------------------ self-describing
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_model_description_is_complete(tmp_path, n):
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    path = build_fmu(n, tmp_path)
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    assert md.description and "numpy" in md.description
+    assert md.generationTool.startswith("coopcl ") and "pythonfmu 0.7" in md.generationTool
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.coSimulation.modelIdentifier == f"coopcl_controller_n{n}"
+    defined = {u.name for u in md.unitDefinitions}
+    assert {"m", "m/s", "N", "kg"} <= defined <= set(UNITS)
+    by_name = {v.name: v for v in md.modelVariables}
+    for name, _, unit, desc in signal_table(n):
+        assert by_name[name].unit == (unit or None) and by_name[name].description == desc
+    defaults = ControllerConfig(n_agents=n)
+    for name, kind, unit, desc, path_ in parameter_table(n):
+        v = by_name[name]
+        assert v.causality == "parameter" and v.description == desc and v.unit == (unit or None)
+        start = {"Real": float, "Integer": int, "Boolean": lambda s: s in (True, "true", "1")}[kind](v.start)
+        assert start == get_parameter(defaults, path_), name  # the paper's defaults
+    assert by_name["agent[1].pos.x"].unit == "m" and by_name["agent[1].vel.x"].unit == "m/s"
+    assert by_name["agent[1].F.x"].unit == "N" and by_name["payload.M_hat"].unit == "kg"
+    assert all(v.description for v in md.modelVariables)
+
+
+def test_core_ships_under_a_coopcl_module_name(fmu2):
+    import zipfile
+
+    with zipfile.ZipFile(fmu2) as z:
+        names = z.namelist()
+        script = z.read("resources/slavemodule.txt").decode()
+    cores = [f for f in names if f.startswith("resources/coopcl_clcore_")]
+    assert len(cores) == 1 and script.startswith("coopcl_clctrl_n2_")
+    assert not any(f in names for f in ("resources/core.py", "resources/controller_fmu/core.py"))
+    # The status shim in front of pythonfmu's binary (Linux).
+    assert {"binaries/linux64/coopcl_controller_n2.so", "binaries/linux64/pythonfmu-export.so"} <= set(names)
+
+
+# ------------------------------------------------------------------ FMU state
+
+def _run(ctl, n, k0, k1):
+    return np.array([ctl.step(k * H, H, excited_inputs(n, k * H)).copy() for k in range(k0, k1)])
+
+
+def test_fmu_state_save_restore_replays_identically(fmu2):
+    """Save at t = 3 s, run to 5 s, restore, run to 5 s again: identical outputs. Also through
+    fmi2SerializeFMUstate into a fresh instance."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        _run(ctl, 2, 0, 3000)
+        state = ctl.fmu.getFMUstate()
+        first = _run(ctl, 2, 3000, 5000)
+        assert first[0, -1] == 1.0 and first[0, -2] > 0  # cl_active, payload lambda_min: a full state
+        ctl.fmu.setFMUstate(state)
+        second = _run(ctl, 2, 3000, 5000)
+        assert second.tobytes() == first.tobytes()
+        blob = ctl.fmu.serializeFMUstate(state)
+        ctl.fmu.freeFMUstate(state)
+    finally:
+        ctl.close()
+    fresh = FmuController(fmu2, ControllerConfig(n_agents=2, K=[10.0, 10.0]), instance_name="fresh")
+    try:
+        _run(fresh, 2, 0, 10)  # some other history, other parameters: all overwritten by the state
+        restored = fresh.fmu.deSerializeFMUstate(blob)
+        fresh.fmu.setFMUstate(restored)
+        third = _run(fresh, 2, 3000, 5000)
+        fresh.fmu.freeFMUstate(restored)
+    finally:
+        fresh.close()
+    assert third.tobytes() == first.tobytes()
+    # And the FMU is the in-process core, bit for bit.
+    core = CLController(ControllerConfig(n_agents=2))
+    _run(core, 2, 0, 3000)
+    assert _run(core, 2, 3000, 5000).tobytes() == first.tobytes()
+
+
+# ------------------------------------------------------------------ several instances
+
+def test_two_instances_in_one_process_are_independent(fmu2, fmu1):
+    """Two teams (different parameters, different measurements), stepped interleaved, plus an
+    N = 1 FMU beside them: each equals its own in-process core bit for bit."""
+    cfg_a = ControllerConfig(n_agents=2)
+    cfg_b = ControllerConfig(n_agents=2, agent_mass=[1.0, 0.5], K=[120.0, 90.0], k_payload=0.01)
+    cfg_c = ControllerConfig(n_agents=1)
+    fmus = [FmuController(fmu2, cfg_a, "team_a"), FmuController(fmu2, cfg_b, "team_b"),
+            FmuController(fmu1, cfg_c, "solo")]
+    cores = [CLController(cfg_a), CLController(cfg_b), CLController(cfg_c)]
+    shift = [0.0, 0.37, 1.1]  # different measurements for each team
+    try:
+        for k in range(2000):
+            for f, c, s, n in zip(fmus, cores, shift, (2, 2, 1)):
+                u = excited_inputs(n, k * H + s)
+                assert f.step(k * H, H, u).tobytes() == c.step(k * H, H, u).tobytes()
+    finally:
+        for f in fmus:
+            f.close()
+    assert cores[0].theta_c_hat.tobytes() != cores[1].theta_c_hat.tobytes()
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+
+
+def test_fifty_instantiate_reset_free_cycles(fmu2):
+    """50 x (instantiate, initialise, 20 steps, reset, initialise, 20 steps, free): same outputs every
+    cycle, before and after reset, and no memory growth beyond a small allowance."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu2))
+    unzipdir = extract(str(fmu2))
+    by_name = {v.name: v.valueReference for v in md.modelVariables}
+    ins = [by_name[n] for n, c, _, _ in signal_table(2) if c == "input"]
+    outs = [by_name[n] for n, c, _, _ in signal_table(2) if c == "output"]
+
+    def twenty_steps(fmu):
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        ys = []
+        for k in range(20):
+            fmu.setReal(ins, excited_inputs(2, k * H).tolist())
+            fmu.doStep(k * H, H)
+            ys.append(fmu.getReal(outs))
+        return np.array(ys)
+
+    reference = None
+    rss = []
+    for cycle in range(50):
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=f"cycle{cycle}")
+        fmu.instantiate()
+        a = twenty_steps(fmu)
+        fmu.reset()
+        b = twenty_steps(fmu)
+        fmu.terminate()
+        fmu.freeInstance()
+        if reference is None:
+            reference = a
+        assert a.tobytes() == reference.tobytes() and b.tobytes() == reference.tobytes()
+        rss.append(_rss_kib())
+    growth = rss[-1] - rss[9]
+    print(f"RSS after cycle 10: {rss[9]} KiB, after cycle 50: {rss[-1]} KiB (growth {growth} KiB)")
+    assert growth < 8 * 1024
+
+
+# ------------------------------------------------------------------ errors: fmi2Error, by name
+
+def _raw(ctl, t, h, u):
+    """One step through the raw C API: (status of fmi2DoStep, outputs read afterwards)."""
+    ctl._np_in[:] = u
+    assert ctl._set_real(ctl._comp, ctl._vr_in, ctl._n_in, ctl._buf_in) == 0
+    status = ctl._do_step(ctl._comp, t, h, 1)
+    assert ctl._get_real(ctl._comp, ctl._vr_out, ctl._n_out, ctl._buf_out) == 0
+    return status, ctl._np_out.copy()
+
+
+@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan")])
+def test_bad_step_size_is_fmi2_error(fmu2, h):
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        ok, y0 = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        status, y = _raw(ctl, H, h, excited_inputs(2, H))
+        assert (ok, status) == (0, FMI2_ERROR)
+        assert "step size" in ctl.messages[-1] and "> 0" in ctl.messages[-1]
+        assert y.tobytes() == y0.tobytes()  # outputs untouched: the last good step's, never NaN
+        assert _raw(ctl, H, H, excited_inputs(2, H))[0] == 0  # the instance is still usable
+    finally:
+        ctl.close()
+
+
+@pytest.mark.parametrize("name, value", [("agent[2].vel.x", float("nan")), ("payload.vel.z", float("inf")),
+                                         ("v_d.y", float("-inf")), ("agent[1].f.z", float("nan"))])
+def test_non_finite_input_is_fmi2_error(fmu2, name, value):
+    from controller_fmu.core import signal_names
+
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        u = excited_inputs(2, H)
+        u[signal_names(2)[0].index(name)] = value
+        status, y = _raw(ctl, H, H, u)
+        assert status == FMI2_ERROR
+        assert f"non-finite value in {name}" in ctl.messages[-1]
+        assert np.all(np.isfinite(y))
+    finally:
+        ctl.close()
+
+
+def _init_status(fmu_path, **params):
+    """fmi2ExitInitializationMode's status and the FMU's messages, with these parameters set."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu_path))
+    by_name = {v.name: v for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
+    fmu.instantiate(loggingOn=False)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    for name, value in params.items():
+        vr = [by_name[name].valueReference]
+        if by_name[name].type == "Integer":
+            fmu.setInteger(vr, [value])
+        else:
+            fmu.setReal(vr, [value])
+    raw = fmu._functions  # the C functions themselves: fmpy's wrappers raise on fmi2Error
+    status = raw["fmi2ExitInitializationMode"](fmu.component)
+    step = raw["fmi2DoStep"](fmu.component, 0.0, H, 1)
+    fmu.freeInstance()
+    return status, step
+
+
+@pytest.mark.parametrize("name, value, why", [
+    ("agent[2].m", 0.0, "must be > 0"), ("agent[1].m", -0.75, "must be > 0"),
+    ("agent[1].K", -150.0, "must be > 0"), ("k_agent", -0.0033, "must be >= 0"),
+    ("mu_payload", -1e-6, "must be > 0"), ("gamma0_agent", float("nan"), "finite"),
+    ("stack_size", 0, "must be an integer >= 1"),
+])
+def test_bad_parameter_is_fmi2_error_naming_it(fmu2, name, value, why):
+    cfg = ControllerConfig(n_agents=2)
+    if name.startswith("agent["):
+        key = {"m": "agent_mass", "K": "K"}[name.split(".")[1]]
+        getattr(cfg, key)[int(name[6]) - 1] = value
+    else:
+        setattr(cfg, name, value)
+    pattern = "invalid parameter " + name.replace("[", r"\[").replace("]", r"\]") + ": .*" + why
+    with pytest.raises(ControllerError, match="exitInitializationMode failed: " + pattern):
+        FmuController(fmu2, cfg)
+    # The raw status codes, with the host's logging off: fmi2Error from exitInitializationMode and from
+    # every doStep after it (never fmi2Fatal, never fmi2OK with NaN outputs).
+    assert _init_status(fmu2, **{name: value}) == (FMI2_ERROR, FMI2_ERROR)
+
+
+# ------------------------------------------------------------------ other masters
+
+def _read_log(run_dir):
+    with open(run_dir / "log.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def _signals(header, data):
+    ins = [n for n, c, _, _ in signal_table(2) if c == "input"]
+    outs = [n for n, c, _, _ in signal_table(2) if c == "output"]
+    col = {n: i for i, n in enumerate(header)}
+    return ins, outs, data[:, 0], data[:, [col[n] for n in ins]], data[:, [col[n] for n in outs]]
+
+
+def test_libcosimpy_replays_a_recorded_run_to_1e_12(recorded_example1):
+    """Open Simulation Platform's libcosim (C++) as the master: the logged measurements go in, the
+    FMU's outputs must equal the orchestrator's logged outputs (3 s of paper example 1, 1 ms)."""
+    libcosimpy = pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    record = json.loads((recorded_example1 / "fmu.json").read_text())
+    header, data = _read_log(recorded_example1)
+    ins, outs, t, u, y_logged = _signals(header, data)
+    assert len(t) == 3001 and np.all(np.diff(t) > 0)
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(step_size=1_000_000)  # ns: h = 1 ms
+    slave = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=record["fmu"], instance_name="controller"))
+    variables = {v.name.decode(): v for v in ex.slave_variables(slave)}
+    for name, value in record["parameters"].items():
+        v = variables[name]
+        if v.type == CosimVariableType.REAL:
+            ex.real_initial_value(slave, v.reference, float(value))
+        elif v.type == CosimVariableType.INTEGER:
+            ex.integer_initial_value(slave, v.reference, int(value))
+        else:
+            ex.boolean_initial_value(slave, v.reference, bool(value))
+    manipulator = CosimManipulator.create_override()
+    observer = CosimObserver.create_last_value()
+    ex.add_manipulator(manipulator=manipulator)
+    ex.add_observer(observer=observer)
+    vr_in = [variables[n].reference for n in ins]
+    vr_out = [variables[n].reference for n in outs]
+    y = np.empty_like(y_logged)
+    for k in range(len(t)):
+        # libcosim sets the overridden inputs, then calls doStep(t_k, h); the outputs it then observes
+        # are those our log stamps t_k.
+        assert manipulator.slave_real_values(slave, vr_in, u[k].tolist())
+        assert ex.step()
+        y[k] = observer.last_real_values(slave, vr_out)
+    assert ex.status().current_time == len(t) * 1_000_000
+    err = np.abs(y - y_logged)
+    print(f"libcosimpy replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
+    assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
+
+
+def test_fmpy_simulate_fmu_replays_a_recorded_run(recorded_example1):
+    """fmpy's own master with the logged measurements as its input table. fmpy stamps the outputs read
+    after doStep(t_k, h) with t_k + h, so its row k + 1 is our row k."""
+    import fmpy
+
+    record = json.loads((recorded_example1 / "fmu.json").read_text())
+    header, data = _read_log(recorded_example1)
+    ins, outs, t, u, y_logged = _signals(header, data)
+    table = np.zeros(len(t), dtype=[("time", np.float64)] + [(n, np.float64) for n in ins])
+    table["time"] = t
+    for j, n in enumerate(ins):
+        table[n] = u[:, j]
+    steps = len(t) - 1
+    res = fmpy.simulate_fmu(record["fmu"], stop_time=steps * H, step_size=H, output_interval=H, input=table,
+                            start_values=record["parameters"], output=outs)
+    assert len(res) == steps + 1
+    y = np.column_stack([res[n] for n in outs])[1:]
+    err = np.abs(y - y_logged[:steps])
+    print(f"fmpy.simulate_fmu replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
+    assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
