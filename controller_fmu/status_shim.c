@@ -12,6 +12,8 @@
  * returned something worse). Messages of status fmi2Error or worse always
  * reach the host's logger; the others only when the host turned logging on
  * (fmi2Instantiate's loggingOn, fmi2SetDebugLogging and its categories).
+ * The text goes to the host as the format string with no arguments and every
+ * '%' doubled.
  *
  * It changes nothing else: values, states and timing are pythonfmu's.
  * Built by controller_fmu/build.py with the system C compiler (Linux only).
@@ -167,16 +169,34 @@ static int category_on(const Shim* s, fmi2String category)
     return 0;
 }
 
+/* pythonfmu passes the text itself as the format string, with no arguments. Pass text on the same
+ * way (hosts that cannot format variadic arguments, such as a ctypes logger, then still get the
+ * text), with every '%' doubled so that hosts that do format get the text back. */
+static void send_text(const fmi2CallbackFunctions* cb, fmi2String instance, fmi2Status status, fmi2String category,
+                      const char* text)
+{
+    if (cb->logger == NULL) return;
+    if (text == NULL) text = "";
+    size_t extra = 0, len = strlen(text);
+    for (size_t i = 0; i < len; ++i) extra += text[i] == '%';
+    char* escaped = (char*)malloc(len + extra + 1);
+    if (escaped == NULL) return;
+    char* out = escaped;
+    for (size_t i = 0; i < len; ++i) {
+        *out++ = text[i];
+        if (text[i] == '%') *out++ = '%';
+    }
+    *out = '\0';
+    cb->logger(cb->componentEnvironment, instance, status, category ? category : "", escaped);
+    free(escaped);
+}
+
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status, fmi2String category,
                         fmi2String message, ...)
 {
     Shim* s = (Shim*)env;
     if (status >= fmi2Error) s->error_logged = 1;
-    if (s->host.logger != NULL && (status >= fmi2Error || category_on(s, category))) {
-        /* pythonfmu passes the text as the format: pass it on as text. */
-        s->host.logger(s->host.componentEnvironment, instance, status, category ? category : "", "%s",
-                       message ? message : "");
-    }
+    if (status >= fmi2Error || category_on(s, category)) send_text(&s->host, instance, status, category, message);
 }
 
 static fmi2Status finish(Shim* s, fmi2Status status)
@@ -204,8 +224,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
 {
     if (functions == NULL) return NULL;
     if (p_fmi2Instantiate == NULL || load_error[0] != '\0') {
-        if (functions->logger != NULL)
-            functions->logger(functions->componentEnvironment, name, fmi2Fatal, "", "%s", load_error);
+        send_text(functions, name, fmi2Fatal, "", load_error);
         return NULL;
     }
     Shim* s = (Shim*)calloc(1, sizeof(Shim));

@@ -76,19 +76,17 @@ class FmuController:
         unzipdir = extract(str(self.path), unzipdir=self._tmp)
 
         def logger(component, instance, status, category, message):
+            # The text arrives as the format string with no arguments (pythonfmu; coopcl's status shim
+            # doubles every '%'). fmpy's addLoggerProxy is not used: it keeps one logger for the whole
+            # process, so a second FmuController would get the first one's messages, and a message after
+            # the proxy's owner was collected would call freed memory.
             text = message.decode("utf-8", "replace") if message else ""
-            self.messages.append(text)
+            self.messages.append(text.replace("%%", "%"))
 
-        self._cb = fmi2CallbackFunctions()
+        self._cb = fmi2CallbackFunctions()  # kept as long as the instance: the FMU holds pointers into it
         self._cb.logger = fmi2CallbackLoggerTYPE(logger)
         self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(ctypes.byref(self._cb))
-        except Exception:  # pragma: no cover - fmpy without the proxy: messages stay raw
-            pass
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
         f = self.fmu._functions
@@ -111,7 +109,9 @@ class FmuController:
         try:
             self.fmu.exitInitializationMode()
         except Exception:
-            raise ControllerError(f"{self.path}: exitInitializationMode failed: {self._last_message()}") from None
+            message = self._last_message()
+            self.close()  # free the instance now, while the callbacks it points to are alive
+            raise ControllerError(f"{self.path}: exitInitializationMode failed: {message}") from None
         vr_t = ctypes.c_uint * len(ins)
         self._vr_in = vr_t(*[by_name[s].valueReference for s in ins])
         self._vr_out = (ctypes.c_uint * len(outs))(*[by_name[s].valueReference for s in outs])

@@ -126,6 +126,27 @@ def test_two_instances_in_one_process_are_independent(fmu2, fmu1):
     assert cores[0].theta_c_hat.tobytes() != cores[1].theta_c_hat.tobytes()
 
 
+def test_each_instance_gets_its_own_messages(fmu2):
+    """An error in one team's instance is reported to that instance's logger only, and a logger
+    of an instance that is gone is never called (fmpy's logger proxy is one per process)."""
+    gone = FmuController(fmu2, ControllerConfig(n_agents=2), "gone")
+    gone.close()
+    del gone
+    a = FmuController(fmu2, ControllerConfig(n_agents=2), "team_a")
+    b = FmuController(fmu2, ControllerConfig(n_agents=2), "team_b")
+    try:
+        u = excited_inputs(2, 0.0)
+        a.step(0.0, H, u)
+        u[5] = float("nan")  # agent[1].pos.z
+        with pytest.raises(ControllerError, match=r"agent\[1\]\.pos\.z"):
+            b.step(0.0, H, u)
+        assert not any("non-finite" in m for m in a.messages)
+        assert any("non-finite value in agent[1].pos.z" in m for m in b.messages)
+    finally:
+        a.close()
+        b.close()
+
+
 def _rss_kib() -> int:
     with open("/proc/self/statm") as fh:
         return int(fh.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
