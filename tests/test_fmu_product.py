@@ -319,14 +319,14 @@ def test_libcosimpy_replays_a_recorded_run_to_1e_12(recorded_example1):
     ex = CosimExecution.from_step_size(step_size=1_000_000)  # ns: h = 1 ms
     slave = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=record["fmu"], instance_name="controller"))
     variables = {v.name.decode(): v for v in ex.slave_variables(slave)}
+    kinds = {CosimVariableType.REAL: ([], ex.real_initial_value, float, "last_real_values"),
+             CosimVariableType.INTEGER: ([], ex.integer_initial_value, int, "last_integer_values"),
+             CosimVariableType.BOOLEAN: ([], ex.boolean_initial_value, bool, "last_boolean_values")}
     for name, value in record["parameters"].items():
         v = variables[name]
-        if v.type == CosimVariableType.REAL:
-            ex.real_initial_value(slave, v.reference, float(value))
-        elif v.type == CosimVariableType.INTEGER:
-            ex.integer_initial_value(slave, v.reference, int(value))
-        else:
-            ex.boolean_initial_value(slave, v.reference, bool(value))
+        names, set_initial, cast, _ = kinds[CosimVariableType(v.type)]  # v.type is a plain int
+        assert set_initial(slave, v.reference, cast(value)), name
+        names.append(name)
     manipulator = CosimManipulator.create_override()
     observer = CosimObserver.create_last_value()
     ex.add_manipulator(manipulator=manipulator)
@@ -341,6 +341,10 @@ def test_libcosimpy_replays_a_recorded_run_to_1e_12(recorded_example1):
         assert ex.step()
         y[k] = observer.last_real_values(slave, vr_out)
     assert ex.status().current_time == len(t) * 1_000_000
+    # Every parameter of fmu.json reached the FMU (read back through libcosim).
+    for names, _, cast, getter in kinds.values():
+        got = getattr(observer, getter)(slave, [variables[n].reference for n in names])
+        assert [cast(g) for g in got] == [cast(record["parameters"][n]) for n in names]
     err = np.abs(y - y_logged)
     print(f"libcosimpy replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
     assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
