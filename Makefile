@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench results fmu clean
+.PHONY: demo test bench results fmu readme clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ test: $(STAMP)
 
 fmu: $(STAMP)
 	$(BIN)/coopcl build-fmu --agents 2 --out build
+
+# Regenerate the README's signal table from the N = 2 FMU's model description.
+readme: $(STAMP)
+	$(BIN)/coopcl build-fmu --agents 2 --out build
+	$(BIN)/python -m orchestrator.fmu_info README.md build/coopcl_controller_n2.fmu
 
 # Regenerate the committed reference results under results/.
 results: $(STAMP)

@@ -41,8 +41,8 @@ class CoopclController(Fmi2Slave):
     description = (f"coopcl {COOPCL_VERSION}: concurrent-learning adaptive controller for {N_AGENTS} agent(s) "
                    "cooperatively carrying a payload of unknown mass under unknown drag (Thapa, Self, Kamalapurkar, "
                    "Bai, eqs. 11-25). Inputs: measurements at t; outputs: the forces to hold over [t, t+h) and the "
-                   "estimates at t. Fixed communication step. Runs on the host's Python interpreter (>= 3.10) "
-                   "with numpy (>= 1.26) installed.")
+                   "estimates at t. Fixed communication step. Runs inside the host process on its Python interpreter, "
+                   "which needs numpy (tested: CPython 3.11 with numpy 1.26.4 and 2.4.6).")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -1,4 +1,4 @@
-"""The `coopcl` command line: run, build-fmu, plot, list, validate.
+"""The `coopcl` command line: run, build-fmu, fmu-info, plot, list, validate, compare.
 
 A user's mistake (bad scenario, missing file) is one line on stderr and exit
 code 2; a run that diverges exits 3 and keeps its log; an interrupted run exits
@@ -49,12 +49,31 @@ def _headline(s: dict) -> str:
 
 
 def _cmd_build(args) -> int:
-    from controller_fmu.build import build_fmu
+    from controller_fmu.build import BuildError, build_fmu
 
     if args.agents < 1:
         raise ScenarioError(f"--agents: must be >= 1, got {args.agents}")
-    path = build_fmu(args.agents, args.out)
+    try:
+        path = build_fmu(args.agents, args.out)
+    except BuildError as exc:
+        raise ScenarioError(str(exc)) from None
     print(path)
+    return 0
+
+
+def _cmd_fmu_info(args) -> int:
+    from .fmu_info import FmuInfoError, header_lines, markdown_table, text_table, variable_rows
+
+    try:
+        rows = variable_rows(args.fmu)
+        if args.markdown:
+            print(markdown_table(rows))
+        else:
+            print("\n".join(header_lines(args.fmu)))
+            print()
+            print(text_table(rows))
+    except FmuInfoError as exc:
+        raise ScenarioError(str(exc)) from None
     return 0
 
 
@@ -116,6 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--agents", type=int, required=True)
     b.add_argument("--out", default=".")
     b.set_defaults(fn=_cmd_build)
+    fi = sub.add_parser("fmu-info", help="print an FMU's variables as a table (name, causality, type, unit, "
+                        "start, description)")
+    fi.add_argument("fmu")
+    fi.add_argument("--markdown", action="store_true", help="only the table, as Markdown (the README's)")
+    fi.set_defaults(fn=_cmd_fmu_info)
     pl = sub.add_parser("plot", help="write the figures of a run folder")
     pl.add_argument("run_dir")
     pl.set_defaults(fn=_cmd_plot)

@@ -302,7 +302,7 @@ def _signals(header, data):
 def test_libcosimpy_replays_a_recorded_run_to_1e_12(recorded_example1):
     """Open Simulation Platform's libcosim (C++) as the master: the logged measurements go in, the
     FMU's outputs must equal the orchestrator's logged outputs (3 s of paper example 1, 1 ms)."""
-    libcosimpy = pytest.importorskip("libcosimpy")
+    pytest.importorskip("libcosimpy", reason="libcosimpy is not installed (it comes with .[test] on Linux x86_64)")
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -370,3 +370,36 @@ def test_fmpy_simulate_fmu_replays_a_recorded_run(recorded_example1):
     err = np.abs(y - y_logged[:steps])
     print(f"fmpy.simulate_fmu replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
     assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
+
+
+# ------------------------------------------------------------------ fmu-info and the README
+
+def test_fmu_info_prints_every_variable(fmu2, tmp_path):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "fmu-info", str(fmu2)], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("coopcl_controller_n2.fmu: coopcl_controller_n2 (FMI 2.0 Co-Simulation")
+    assert "canGetAndSetFMUstate" in r.stdout and "pythonfmu 0.7" in r.stdout
+    header = next(line for line in lines if line.startswith("name "))
+    assert header.split() == ["name", "causality", "type", "unit", "start", "description"]
+    rows = {line.split()[0]: line.split() for line in lines[lines.index(header) + 2:]}
+    assert len(rows) == len(signal_table(2)) + len(parameter_table(2))
+    assert rows["agent[2].F.y"][1:4] == ["output", "Real", "N"]
+    assert rows["agent[1].m"][1:5] == ["parameter", "Real", "kg", "0.75"]
+    assert rows["stack_size"][1:4] == ["parameter", "Integer", "10"]  # no unit: the start follows
+    bad = subprocess.run([sys.executable, "-m", "orchestrator.cli", "fmu-info", str(tmp_path / "none.fmu")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and bad.stderr.strip() == f"coopcl: {tmp_path / 'none.fmu'}: no such file"
+
+
+def test_readme_signal_table_is_generated_and_current(fmu2):
+    from conftest import ROOT
+    from orchestrator.fmu_info import readme_block
+
+    assert readme_block(fmu2) in (ROOT / "README.md").read_text(), "run `make readme`"
