@@ -23,6 +23,8 @@ array, the integer parameters and the controller's whole internal state), so
 fmi2GetFMUstate / fmi2SetFMUstate and the serialisation functions cover the
 history stacks, Gamma, the window-integral buffers and the timers.
 """
+import sys
+
 import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
@@ -46,6 +48,12 @@ class CoopclController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # pythonfmu's C++ puts the resources folder first on sys.path at every instantiation and never
+        # takes it off, so the host's sys.path would grow by one (soon stale) entry per instance. Our
+        # modules are imported by now: take it off. Only inside a host (the C++ passes a logger); the
+        # builder manages sys.path itself.
+        if kwargs.get("logger") is not None and self.resources in sys.path:
+            sys.path.remove(self.resources)
         self.modelName = "@MODEL_NAME@"  # also the modelIdentifier: names the FMU's binaries
         self.inputs, self.outputs = core.signal_names(N_AGENTS)
         self.n_in, self.n_out = len(self.inputs), len(self.outputs)
@@ -80,12 +88,42 @@ class CoopclController(Fmi2Slave):
             self._param_vr.append((vr, kind, path))
         self.controller = None
 
-    # Bulk access to the Real array: the fast path.
+    # Bulk access to the Real array: the fast path. A bad value reference is an fmi2Error, not an
+    # exception (pythonfmu would make that fmi2Fatal and free the Python object behind the instance).
     def get_real(self, vrs):
-        return self._real[vrs].tolist()
+        try:
+            return self._real[vrs].tolist()
+        except IndexError:
+            self._error_message(f"fmi2GetReal: no variable with value reference {max(vrs)}")
+            return [float("nan")] * len(vrs)
 
     def set_real(self, vrs, values):
-        self._real[vrs] = values
+        try:
+            self._real[vrs] = values
+        except (IndexError, ValueError) as exc:
+            self._error_message(f"fmi2SetReal: {exc}")
+
+    def get_integer(self, vrs):
+        return self._ints_or_error("fmi2GetInteger", vrs) or [int(self._ints[vr]) for vr in vrs]
+
+    def get_boolean(self, vrs):
+        return self._ints_or_error("fmi2GetBoolean", vrs) or [bool(self._ints[vr]) for vr in vrs]
+
+    def set_integer(self, vrs, values):
+        if not self._ints_or_error("fmi2SetInteger", vrs):
+            self._ints.update((vr, int(v)) for vr, v in zip(vrs, values))
+
+    def set_boolean(self, vrs, values):
+        if not self._ints_or_error("fmi2SetBoolean", vrs):
+            self._ints.update((vr, int(bool(v))) for vr, v in zip(vrs, values))
+
+    def _ints_or_error(self, function, vrs):
+        """None if every vr is an Integer/Boolean parameter; else log the error, return placeholders."""
+        bad = [vr for vr in vrs if vr not in self._ints]
+        if not bad:
+            return None
+        self._error_message(f"{function}: no Integer or Boolean variable with value reference {bad[0]}")
+        return [0] * len(vrs)
 
     def _error_message(self, text):
         self.log(text, Fmi2Status.error, "logStatusError")

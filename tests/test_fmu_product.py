@@ -175,8 +175,11 @@ def test_fifty_instantiate_reset_free_cycles(fmu2):
             ys.append(fmu.getReal(outs))
         return np.array(ys)
 
+    import sys
+
     reference = None
     rss = []
+    n_path = len(sys.path)
     for cycle in range(50):
         fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
                         instanceName=f"cycle{cycle}")
@@ -190,6 +193,7 @@ def test_fifty_instantiate_reset_free_cycles(fmu2):
             reference = a
         assert a.tobytes() == reference.tobytes() and b.tobytes() == reference.tobytes()
         rss.append(_rss_kib())
+    assert len(sys.path) == n_path  # pythonfmu adds the resources folder at every instantiation; we take it off
     growth = rss[-1] - rss[9]
     print(f"RSS after cycle 10: {rss[9]} KiB, after cycle 50: {rss[-1]} KiB (growth {growth} KiB)")
     assert growth < 8 * 1024
@@ -234,6 +238,24 @@ def test_non_finite_input_is_fmi2_error(fmu2, name, value):
         assert status == FMI2_ERROR
         assert f"non-finite value in {name}" in ctl.messages[-1]
         assert np.all(np.isfinite(y))
+    finally:
+        ctl.close()
+
+
+def test_unknown_value_reference_is_fmi2_error(fmu2):
+    """A value reference the FMU does not have: fmi2Error, and the instance lives on (an exception would
+    have been fmi2Fatal, with pythonfmu's Python object behind the instance freed)."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    f = ctl.fmu._functions
+    try:
+        vr = (ctypes.c_uint * 1)(100000)
+        real, integer = (ctypes.c_double * 1)(), (ctypes.c_int * 1)()
+        assert f["fmi2GetReal"](ctl._comp, vr, 1, real) == FMI2_ERROR
+        assert "value reference 100000" in ctl.messages[-1]
+        assert f["fmi2SetReal"](ctl._comp, vr, 1, real) == FMI2_ERROR
+        assert f["fmi2GetInteger"](ctl._comp, vr, 1, integer) == FMI2_ERROR
+        assert f["fmi2SetBoolean"](ctl._comp, vr, 1, integer) == FMI2_ERROR
+        assert _raw(ctl, 0.0, H, excited_inputs(2, 0.0))[0] == 0
     finally:
         ctl.close()
 
