@@ -263,13 +263,19 @@ def test_unknown_value_reference_is_fmi2_error(fmu2):
 def _init_status(fmu_path, **params):
     """fmi2ExitInitializationMode's status and the FMU's messages, with these parameters set."""
     from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
 
     md = read_model_description(str(fmu_path))
     by_name = {v.name: v for v in md.modelVariables}
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
-    fmu.instantiate(loggingOn=False)
+    messages = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: messages.append((status, msg.decode())))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu.instantiate(loggingOn=False, callbacks=cb)
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     for name, value in params.items():
@@ -282,7 +288,7 @@ def _init_status(fmu_path, **params):
     status = raw["fmi2ExitInitializationMode"](fmu.component)
     step = raw["fmi2DoStep"](fmu.component, 0.0, H, 1)
     fmu.freeInstance()
-    return status, step
+    return status, step, messages
 
 
 @pytest.mark.parametrize("name, value, why", [
@@ -302,8 +308,11 @@ def test_bad_parameter_is_fmi2_error_naming_it(fmu2, name, value, why):
     with pytest.raises(ControllerError, match="exitInitializationMode failed: " + pattern):
         FmuController(fmu2, cfg)
     # The raw status codes, with the host's logging off: fmi2Error from exitInitializationMode and from
-    # every doStep after it (never fmi2Fatal, never fmi2OK with NaN outputs).
-    assert _init_status(fmu2, **{name: value}) == (FMI2_ERROR, FMI2_ERROR)
+    # every doStep after it (never fmi2Fatal, never fmi2OK with NaN outputs), and the messages still
+    # reach the host's logger, with status fmi2Error.
+    status, step, messages = _init_status(fmu2, **{name: value})
+    assert (status, step) == (FMI2_ERROR, FMI2_ERROR)
+    assert len(messages) == 2 and all(st == FMI2_ERROR and f"invalid parameter {name}: " in m for st, m in messages)
 
 
 # ------------------------------------------------------------------ other masters
