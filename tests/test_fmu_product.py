@@ -434,3 +434,17 @@ def test_readme_signal_table_is_generated_and_current(fmu2):
     from orchestrator.fmu_info import readme_block
 
     assert readme_block(fmu2) in (ROOT / "README.md").read_text(), "run `make readme`"
+
+
+def test_example_replay_script_runs_without_coopcl(recorded_example1):
+    """examples/replay_libcosimpy.py: the hand-over recipe for users of other tools, end to end."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy is not installed (it comes with .[test] on Linux x86_64)")
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "replay_libcosimpy.py"), str(recorded_example1)],
+                       capture_output=True, text=True, cwd=recorded_example1)
+    assert r.returncode == 0, r.stdout + r.stderr[-2000:]
+    assert "3001 steps of 0.001 s, 26 outputs: max |y - y_log| = " in r.stdout
