@@ -98,10 +98,27 @@ class CoopclController(Fmi2Slave):
             return [float("nan")] * len(vrs)
 
     def set_real(self, vrs, values):
+        if vrs and max(vrs) >= self.n_in and not self._may_set("fmi2SetReal", vrs):
+            return
         try:
             self._real[vrs] = values
         except (IndexError, ValueError) as exc:
             self._error_message(f"fmi2SetReal: {exc}")
+
+    def _may_set(self, function, vrs):
+        """Outputs are never set by the master; the parameters are fixed once initialised (FMI 2.0)."""
+        for vr in vrs:
+            if vr < self.n_in or vr not in self.vars:
+                continue
+            if vr < self.n_in + self.n_out:
+                why = "is an output"
+            elif self.controller is not None:
+                why = "is a fixed parameter: set it before fmi2ExitInitializationMode"
+            else:
+                continue
+            self._error_message(f"{function}: {self.vars[vr].name} {why}")
+            return False
+        return True
 
     def get_integer(self, vrs):
         return self._ints_or_error("fmi2GetInteger", vrs) or [int(self._ints[vr]) for vr in vrs]
@@ -110,11 +127,11 @@ class CoopclController(Fmi2Slave):
         return self._ints_or_error("fmi2GetBoolean", vrs) or [bool(self._ints[vr]) for vr in vrs]
 
     def set_integer(self, vrs, values):
-        if not self._ints_or_error("fmi2SetInteger", vrs):
+        if not self._ints_or_error("fmi2SetInteger", vrs) and self._may_set("fmi2SetInteger", vrs):
             self._ints.update((vr, int(v)) for vr, v in zip(vrs, values))
 
     def set_boolean(self, vrs, values):
-        if not self._ints_or_error("fmi2SetBoolean", vrs):
+        if not self._ints_or_error("fmi2SetBoolean", vrs) and self._may_set("fmi2SetBoolean", vrs):
             self._ints.update((vr, int(bool(v))) for vr, v in zip(vrs, values))
 
     def _ints_or_error(self, function, vrs):

@@ -260,6 +260,30 @@ def test_unknown_value_reference_is_fmi2_error(fmu2):
         ctl.close()
 
 
+def test_setting_an_output_or_a_fixed_parameter_after_initialisation_is_fmi2_error(fmu2):
+    from fmpy import read_model_description
+
+    by_name = {v.name: v.valueReference for v in read_model_description(str(fmu2)).modelVariables}
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    f = ctl.fmu._functions
+    try:
+        y0 = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))[1]
+        for name, why in (("agent[1].K", "is a fixed parameter"), ("agent[1].F.x", "is an output")):
+            vr, value = (ctypes.c_uint * 1)(by_name[name]), (ctypes.c_double * 1)(1.0)
+            assert f["fmi2SetReal"](ctl._comp, vr, 1, value) == FMI2_ERROR
+            assert ctl.messages[-1] == f"fmi2SetReal: {name} {why}" + (
+                ": set it before fmi2ExitInitializationMode" if "parameter" in why else "")
+        vr, one = (ctypes.c_uint * 1)(by_name["stack_size"]), (ctypes.c_int * 1)(3)
+        assert f["fmi2SetInteger"](ctl._comp, vr, 1, one) == FMI2_ERROR
+        status, y1 = _raw(ctl, H, H, excited_inputs(2, H))
+        core = CLController(ControllerConfig(n_agents=2))
+        core.step(0.0, H, excited_inputs(2, 0.0))
+        assert status == 0 and y1.tobytes() == core.step(H, H, excited_inputs(2, H)).tobytes()  # nothing changed
+        assert y0[0] != 1.0
+    finally:
+        ctl.close()
+
+
 def _init_status(fmu_path, **params):
     """fmi2ExitInitializationMode's status and the FMU's messages, with these parameters set."""
     from fmpy import extract, read_model_description
