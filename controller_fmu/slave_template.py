@@ -192,7 +192,12 @@ class CoopclController(Fmi2Slave):
 
     def _set_fmu_state(self, state):
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-            self._error_message("fmi2SetFMUstate: not a state of this FMU")
+            why = state.get("why", "") if isinstance(state, dict) else ""
+            self._error_message("fmi2SetFMUstate: not a state of this FMU" + (f" ({why})" if why else ""))
+            return
+        ctrl = state["controller"]
+        if state["real"].shape != self._real.shape or (ctrl is not None and ctrl["config"]["n_agents"] != N_AGENTS):
+            self._error_message(f"fmi2SetFMUstate: the state is of an FMU for another number of agents, not {N_AGENTS}")
             return
         self._real[:] = state["real"]
         self._ints = {int(vr): int(v) for vr, v in state["ints"]}
@@ -210,4 +215,9 @@ class CoopclController(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        return core.state_from_bytes(data)
+        # No instance to log to here, and an exception would be fmi2Fatal: a bad blob becomes a state
+        # that fmi2SetFMUstate rejects with fmi2Error and this reason.
+        try:
+            return core.state_from_bytes(data)
+        except Exception as exc:
+            return {"format": "invalid", "why": f"cannot deserialise: {type(exc).__name__}: {exc}"}

@@ -103,6 +103,29 @@ def test_fmu_state_save_restore_replays_identically(fmu2):
     assert _run(core, 2, 3000, 5000).tobytes() == first.tobytes()
 
 
+def test_foreign_or_broken_state_is_fmi2_error(fmu2, fmu1):
+    """A state of the N = 1 FMU, or bytes that are not a state: fmi2Error, and the instance steps on."""
+    from fmpy.fmi2 import fmi2FMUstate
+
+    one = FmuController(fmu1, ControllerConfig(n_agents=1), "one")
+    two = FmuController(fmu2, ControllerConfig(n_agents=2), "two")
+    try:
+        one.step(0.0, H, excited_inputs(1, 0.0))
+        blob = one.fmu.serializeFMUstate(one.fmu.getFMUstate())
+        f = two.fmu._functions
+        for data, why in ((blob, "another number of agents"), (b"not a state", "cannot deserialise")):
+            state = fmi2FMUstate()
+            buf = ctypes.create_string_buffer(data, len(data))
+            assert f["fmi2DeSerializeFMUstate"](two._comp, buf, len(data), ctypes.byref(state)) == 0
+            assert f["fmi2SetFMUstate"](two._comp, state) == FMI2_ERROR
+            assert why in two.messages[-1]
+            f["fmi2FreeFMUstate"](two._comp, ctypes.byref(state))
+        assert _raw(two, 0.0, H, excited_inputs(2, 0.0))[0] == 0
+    finally:
+        one.close()
+        two.close()
+
+
 # ------------------------------------------------------------------ several instances
 
 def test_two_instances_in_one_process_are_independent(fmu2, fmu1):
