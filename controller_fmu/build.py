@@ -114,7 +114,7 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
                 sys.path.remove(str(src))
         shim = _compile_shim(tmp) if sys.platform.startswith("linux") else None
         final = tmp / "final.fmu"
-        _rewrite_fmu(tmp_fmu, final, n_agents, shim)
+        _rewrite_fmu(tmp_fmu, final, n_agents, shim, script_module)
         os.replace(final, dest)  # never a half-written FMU under the final name
     return dest
 
@@ -185,17 +185,40 @@ def _compile_shim(tmp: Path) -> Path:
     return out
 
 
-def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None) -> None:
-    """Copy the FMU made by pythonfmu: model description completed, shim in front of pythonfmu's binary."""
+def _entry_stub(script_module: str, slave_module: str) -> str:
+    """The FMU's entry module (the one ``slavemodule.txt`` names): three lines.
+
+    pythonfmu 0.7's ``findClass`` (PySlaveInstance.cpp) re-executes the entry module's source at
+    every fmi2Instantiate, leaks every class that defines (through the MRO lists it never frees;
+    30-50 KiB per instance with the slave defined there), and decrements the module dict's
+    reference count once more than it increments it. So the entry module defines no class: it
+    imports the slave class from a module that is imported once, and keeps one reference to its
+    own globals per execution, which balances the extra decrement.
+    """
+    return (f'"""pythonfmu entry point of the coopcl controller FMU (the slave: {slave_module}.py)."""\n'
+            f"import {slave_module} as _slave\n"
+            f"_slave.ENTRY_GLOBALS.append(globals())  # pythonfmu 0.7 releases this dict once per instance\n"
+            f"from {slave_module} import CoopclController  # noqa: E402,F401\n")
+
+
+def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None, script_module: str) -> None:
+    """Copy the FMU made by pythonfmu: model description completed, the slave behind a one-line entry
+    module, the status shim in front of pythonfmu's binary."""
     linux_binary = f"binaries/linux64/{model_identifier(n_agents)}.so"
+    entry = f"resources/{script_module}.py"
+    slave_module = script_module.replace("coopcl_clctrl_", "coopcl_clslave_")
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
         names = zin.namelist()
-        if shim is not None and linux_binary not in names:
-            raise BuildError(f"build-fmu: pythonfmu wrote no {linux_binary}")
+        for needed in [entry] + ([linux_binary] if shim is not None else []):
+            if needed not in names:
+                raise BuildError(f"build-fmu: pythonfmu wrote no {needed}")
         for info in zin.infolist():
             data = zin.read(info.filename)
             if info.filename == "modelDescription.xml":
                 data = _model_description(data, n_agents)
+            if info.filename == entry:
+                zout.writestr(f"resources/{slave_module}.py", data)
+                data = _entry_stub(script_module, slave_module).encode()
             if info.filename == linux_binary and shim is not None:
                 zout.writestr(f"binaries/linux64/{INNER_LIBRARY}", data)
                 data = shim.read_bytes()

@@ -31,6 +31,11 @@ from pythonfmu.enums import Fmi2Status
 
 import @CORE_MODULE@ as core
 
+# One reference to the FMU's entry module's globals per execution of that module: pythonfmu 0.7
+# re-executes it at every fmi2Instantiate and releases its dict once too often (see
+# controller_fmu/build.py, _entry_stub). A pointer per instance instead of a leaked class.
+ENTRY_GLOBALS = []
+
 N_AGENTS = @N_AGENTS@
 COOPCL_VERSION = "@VERSION@"
 STATE_FORMAT = "coopcl-fmu-state-1"

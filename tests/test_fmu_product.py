@@ -60,6 +60,11 @@ def test_core_ships_under_a_coopcl_module_name(fmu2):
         script = z.read("resources/slavemodule.txt").decode()
     cores = [f for f in names if f.startswith("resources/coopcl_clcore_")]
     assert len(cores) == 1 and script.startswith("coopcl_clctrl_n2_")
+    slave = script.replace("coopcl_clctrl_", "coopcl_clslave_")
+    assert f"resources/{slave}.py" in names
+    with zipfile.ZipFile(fmu2) as z:
+        entry = z.read(f"resources/{script}.py").decode()
+    assert "class " not in entry and f"from {slave} import CoopclController" in entry  # see build._entry_stub
     assert not any(f in names for f in ("resources/core.py", "resources/controller_fmu/core.py"))
     # The status shim in front of pythonfmu's binary (Linux).
     assert {"binaries/linux64/coopcl_controller_n2.so", "binaries/linux64/pythonfmu-export.so"} <= set(names)
@@ -177,7 +182,13 @@ def _rss_kib() -> int:
 
 def test_fifty_instantiate_reset_free_cycles(fmu2):
     """50 x (instantiate, initialise, 20 steps, reset, initialise, 20 steps, free): same outputs every
-    cycle, before and after reset, and no memory growth beyond a small allowance."""
+    cycle, before and after reset; sys.path does not grow; RSS does not grow, and the Python objects
+    left per cycle are the few that pythonfmu's findClass leaks (the slave class itself used to leak
+    with them, 30-50 KiB per instance: see build._entry_stub)."""
+    import gc
+    import sys
+    import tracemalloc
+
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -198,14 +209,12 @@ def test_fifty_instantiate_reset_free_cycles(fmu2):
             ys.append(fmu.getReal(outs))
         return np.array(ys)
 
-    import sys
-
     reference = None
-    rss = []
-    n_path = len(sys.path)
-    for cycle in range(50):
+
+    def cycle(i):
+        nonlocal reference
         fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                        instanceName=f"cycle{cycle}")
+                        instanceName=f"cycle{i}")
         fmu.instantiate()
         a = twenty_steps(fmu)
         fmu.reset()
@@ -215,11 +224,29 @@ def test_fifty_instantiate_reset_free_cycles(fmu2):
         if reference is None:
             reference = a
         assert a.tobytes() == reference.tobytes() and b.tobytes() == reference.tobytes()
+
+    n_path = len(sys.path)
+    rss = []
+    for i in range(50):
+        cycle(i)
+        gc.collect()
         rss.append(_rss_kib())
     assert len(sys.path) == n_path  # pythonfmu adds the resources folder at every instantiation; we take it off
-    growth = rss[-1] - rss[9]
-    print(f"RSS after cycle 10: {rss[9]} KiB, after cycle 50: {rss[-1]} KiB (growth {growth} KiB)")
-    assert growth < 8 * 1024
+    # 20 more cycles, counting the Python objects left behind (tracemalloc inflates RSS, so not above).
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for i in range(20):
+            cycle(50 + i)
+        gc.collect()
+        per_cycle = (tracemalloc.get_traced_memory()[0] - before) / 20 / 1024
+    finally:
+        tracemalloc.stop()
+    print(f"50 cycles: RSS {rss[9]} -> {rss[-1]} KiB after cycles 10 and 50; "
+          f"then {per_cycle:.2f} KiB of Python objects left per cycle")
+    assert rss[-1] - rss[9] < 512
+    assert per_cycle < 8.0  # measured 3.3 here; with the slave class in the entry module it was 30-50
 
 
 # ------------------------------------------------------------------ errors: fmi2Error, by name
