@@ -166,9 +166,10 @@ class CoopclController(Fmi2Slave):
         try:
             self._configure()
             self._error = None
-        except core.ConfigError as exc:
+        except Exception as exc:  # ConfigError names the parameter; anything else must not reach pythonfmu
             self.controller = None
-            self._error = f"invalid parameter {exc}"
+            self._error = f"invalid parameter {exc}" if isinstance(exc, core.ConfigError) else (
+                f"cannot configure the controller: {type(exc).__name__}: {exc}")
             self._error_message(self._error)
 
     def do_step(self, current_time, step_size):
@@ -204,15 +205,18 @@ class CoopclController(Fmi2Slave):
         if state["real"].shape != self._real.shape or (ctrl is not None and ctrl["config"]["n_agents"] != N_AGENTS):
             self._error_message(f"fmi2SetFMUstate: the state is of an FMU for another number of agents, not {N_AGENTS}")
             return
+        try:
+            controller = None
+            if ctrl is not None:
+                controller = core.CLController(core.ControllerConfig(n_agents=N_AGENTS))
+                controller.set_state(ctrl)
+        except Exception as exc:  # a damaged state: say so, keep the instance as it was
+            self._error_message(f"fmi2SetFMUstate: cannot restore the controller: {type(exc).__name__}: {exc}")
+            return
         self._real[:] = state["real"]
         self._ints = {int(vr): int(v) for vr, v in state["ints"]}
         self._error = state["error"]
-        if state["controller"] is None:
-            self.controller = None
-        else:
-            if self.controller is None:
-                self.controller = core.CLController(core.ControllerConfig(n_agents=N_AGENTS))
-            self.controller.set_state(state["controller"])
+        self.controller = controller
 
     @staticmethod
     def _fmu_state_to_bytes(state):

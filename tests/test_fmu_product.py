@@ -274,6 +274,16 @@ def test_bad_step_size_is_fmi2_error(fmu2, h):
         ctl.close()
 
 
+def test_tau_not_a_multiple_of_the_step_is_fmi2_error_at_the_first_step(fmu2):
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2, tau=0.1005))  # valid alone; not with h = 1 ms
+    try:
+        status, y = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        assert status == FMI2_ERROR and "tau: must be a whole multiple of the step" in ctl.messages[-1]
+        assert np.all(y == 0.0)  # the start values, never NaN
+    finally:
+        ctl.close()
+
+
 @pytest.mark.parametrize("name, value", [("agent[2].vel.x", float("nan")), ("payload.vel.z", float("inf")),
                                          ("v_d.y", float("-inf")), ("agent[1].f.z", float("nan"))])
 def test_non_finite_input_is_fmi2_error(fmu2, name, value):
