@@ -9,100 +9,146 @@ Value references: inputs first, then outputs, then parameters. All Real values
 live in one numpy array indexed by value reference; ``get_real`` and
 ``set_real`` are overridden to index it in bulk (pythonfmu's per-variable
 getters are slow).
+
+Errors (docs/decisions.md, "FMI conventions"): a bad parameter, a bad step size
+or a non-finite input is logged with status fmi2Error naming the variable, and
+the call returns normally (``do_step`` returns False). pythonfmu 0.7 alone would
+report that as fmi2OK / fmi2Discard; the status shim that ``coopcl build-fmu``
+puts in front of pythonfmu's binary turns a call that logged an error into
+fmi2Error. Python exceptions are never let through: pythonfmu turns them into
+fmi2Fatal and frees the Python object behind the instance.
+
+FMU state: ``_get_fmu_state`` returns a deep copy of everything (the value
+array, the integer parameters and the controller's whole internal state), so
+fmi2GetFMUstate / fmi2SetFMUstate and the serialisation functions cover the
+history stacks, Gamma, the window-integral buffers and the timers.
 """
+import sys
+
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
-from pythonfmu import Boolean, Integer, Real
 
 import @CORE_MODULE@ as core
 
+# One reference to the FMU's entry module's globals per execution of that module: pythonfmu 0.7
+# re-executes it at every fmi2Instantiate and releases its dict once too often (see
+# controller_fmu/build.py, _entry_stub). A pointer per instance instead of a leaked class.
+ENTRY_GLOBALS = []
+
 N_AGENTS = @N_AGENTS@
 COOPCL_VERSION = "@VERSION@"
-_UNITS = {"pos": "m", "vel": "m/s", "f": "N", "F": "N", "C_hat": "kg/m", "f_d_hat": "N", "F_d_hat": "N"}
-
-
-def _unit(name):
-    if name.startswith("v_d."):
-        return "m/s"
-    if name.endswith("M_hat"):
-        return "kg"
-    parts = name.split(".")
-    return _UNITS.get(parts[-2], "") if len(parts) >= 3 else ""
-
-
-_DESCRIPTIONS = {
-    "v_d": "desired velocity v^d(t)",
-    "pos": "measured position x_i",
-    "vel": "measured velocity",
-    "f": "measured contact force f_i = grad P_i(z_i) that agent i exerts on the payload (eq. 4)",
-    "F": "control force F_i (eq. 12), to hold over [t, t+h)",
-    "C_hat": "drag-coefficient estimate theta_hat_i at t (eq. 14)",
-    "f_d_hat": "contact-force set-point estimate f_hat_i^d (eq. 11)",
-    "F_d_hat": "payload disturbance estimate (theta_hat_c, eq. 22)",
-}
-
-
-def _describe(name):
-    if name == "payload.M_hat":
-        return "payload mass estimate M_hat_c (theta_hat_c, eq. 22)"
-    if name.endswith("lambda_min"):
-        return "smallest eigenvalue of the history-stack matrix (eq. 18)"
-    if name == "cl_active":
-        return "1 once the concurrent-learning terms are switched on, else 0"
-    parts = name.split(".")
-    key = parts[0] if parts[0] == "v_d" else parts[-2]
-    return _DESCRIPTIONS.get(key, name) + ", " + parts[-1]
+STATE_FORMAT = "coopcl-fmu-state-1"
 
 
 class CoopclController(Fmi2Slave):
     author = "coopcl developers"
     license = "MIT"
     version = COOPCL_VERSION
-    description = (f"Concurrent-learning adaptive controller for {N_AGENTS} agents cooperatively carrying "
-                   "a payload of unknown mass under unknown drag (Thapa, Self, Kamalapurkar, Bai). "
-                   "Runs on the host's Python interpreter; needs numpy.")
+    description = (f"coopcl {COOPCL_VERSION}: concurrent-learning adaptive controller for {N_AGENTS} agent(s) "
+                   "cooperatively carrying a payload of unknown mass under unknown drag (Thapa, Self, Kamalapurkar, "
+                   "Bai, eqs. 11-25). Inputs: measurements at t; outputs: the forces to hold over [t, t+h) and the "
+                   "estimates at t. Fixed communication step. Runs inside the host process on its Python interpreter, "
+                   "which needs numpy (tested: CPython 3.11 with numpy 1.26.4 and 2.4.6).")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # pythonfmu's C++ puts the resources folder first on sys.path at every instantiation and never
+        # takes it off, so the host's sys.path would grow by one (soon stale) entry per instance. Our
+        # modules are imported by now: take it off. Only inside a host (the C++ passes a logger); the
+        # builder manages sys.path itself.
+        if kwargs.get("logger") is not None and self.resources in sys.path:
+            sys.path.remove(self.resources)
+        self.modelName = "@MODEL_NAME@"  # also the modelIdentifier: names the FMU's binaries
         self.inputs, self.outputs = core.signal_names(N_AGENTS)
         self.n_in, self.n_out = len(self.inputs), len(self.outputs)
-        self.config = core.ControllerConfig(n_agents=N_AGENTS)
         self.table = core.parameter_table(N_AGENTS)
-        n_real = self.n_in + self.n_out + len(self.table)
-        self._real = np.zeros(n_real)
-        self._param_vr = []
-        for name in self.inputs:
-            self.register_variable(Real(name, causality=Fmi2Causality.input, description=_describe(name),
-                                        getter=lambda: 0.0, setter=lambda v: None), nested=False)
-        for name in self.outputs:
-            self.register_variable(Real(name, causality=Fmi2Causality.output, initial=Fmi2Initial.exact,
-                                        description=_describe(name), getter=lambda: 0.0), nested=False)
+        self._real = np.zeros(self.n_in + self.n_out + len(self.table))
         self._ints = {}
-        for name, kind, unit, desc, path in self.table:
+        self._param_vr = []
+        self._error = None  # why this instance cannot step (a bad parameter), or None
+        for name, causality, _unit, desc in core.signal_table(N_AGENTS):
+            if causality == "input":
+                var = Real(name, causality=Fmi2Causality.input, description=desc,
+                           getter=lambda: 0.0, setter=lambda v: None)
+            else:
+                var = Real(name, causality=Fmi2Causality.output, initial=Fmi2Initial.exact, description=desc,
+                           getter=lambda: 0.0)
+            self.register_variable(var, nested=False)
+        defaults = core.ControllerConfig(n_agents=N_AGENTS)
+        for name, kind, _unit, desc, path in self.table:
             vr = len(self.vars)
-            value = core.get_parameter(self.config, path)
-            desc = desc + (f" [{unit}]" if unit else "")
+            value = core.get_parameter(defaults, path)
+            common = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                          initial=Fmi2Initial.exact, description=desc)
             if kind == "Real":
                 self._real[vr] = value
-                var = Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                           initial=Fmi2Initial.exact, description=desc, getter=lambda: 0.0, setter=lambda v: None)
+                var = Real(name, getter=lambda: 0.0, setter=lambda v: None, **common)
             else:
-                self._ints[vr] = value
+                self._ints[vr] = int(value)
                 cls = Integer if kind == "Integer" else Boolean
-                var = cls(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-                          initial=Fmi2Initial.exact, description=desc,
-                          getter=(lambda vr=vr: self._ints[vr]), setter=(lambda v, vr=vr: self._ints.__setitem__(vr, v)))
+                var = cls(name, getter=(lambda vr=vr: self._ints[vr]),
+                          setter=(lambda v, vr=vr: self._ints.__setitem__(vr, int(v))), **common)
             self.register_variable(var, nested=False)
             self._param_vr.append((vr, kind, path))
         self.controller = None
 
-    # Bulk access to the Real array: the fast path.
+    # Bulk access to the Real array: the fast path. A bad value reference is an fmi2Error, not an
+    # exception (pythonfmu would make that fmi2Fatal and free the Python object behind the instance).
     def get_real(self, vrs):
-        return self._real[vrs].tolist()
+        try:
+            return self._real[vrs].tolist()
+        except IndexError:
+            self._error_message(f"fmi2GetReal: no variable with value reference {max(vrs)}")
+            return [float("nan")] * len(vrs)
 
     def set_real(self, vrs, values):
-        self._real[vrs] = values
+        if vrs and max(vrs) >= self.n_in and not self._may_set("fmi2SetReal", vrs):
+            return
+        try:
+            self._real[vrs] = values
+        except (IndexError, ValueError) as exc:
+            self._error_message(f"fmi2SetReal: {exc}")
+
+    def _may_set(self, function, vrs):
+        """Outputs are never set by the master; the parameters are fixed once initialised (FMI 2.0)."""
+        for vr in vrs:
+            if vr < self.n_in or vr not in self.vars:
+                continue
+            if vr < self.n_in + self.n_out:
+                why = "is an output"
+            elif self.controller is not None:
+                why = "is a fixed parameter: set it before fmi2ExitInitializationMode"
+            else:
+                continue
+            self._error_message(f"{function}: {self.vars[vr].name} {why}")
+            return False
+        return True
+
+    def get_integer(self, vrs):
+        return self._ints_or_error("fmi2GetInteger", vrs) or [int(self._ints[vr]) for vr in vrs]
+
+    def get_boolean(self, vrs):
+        return self._ints_or_error("fmi2GetBoolean", vrs) or [bool(self._ints[vr]) for vr in vrs]
+
+    def set_integer(self, vrs, values):
+        if not self._ints_or_error("fmi2SetInteger", vrs) and self._may_set("fmi2SetInteger", vrs):
+            self._ints.update((vr, int(v)) for vr, v in zip(vrs, values))
+
+    def set_boolean(self, vrs, values):
+        if not self._ints_or_error("fmi2SetBoolean", vrs) and self._may_set("fmi2SetBoolean", vrs):
+            self._ints.update((vr, int(bool(v))) for vr, v in zip(vrs, values))
+
+    def _ints_or_error(self, function, vrs):
+        """None if every vr is an Integer/Boolean parameter; else log the error, return placeholders."""
+        bad = [vr for vr in vrs if vr not in self._ints]
+        if not bad:
+            return None
+        self._error_message(f"{function}: no Integer or Boolean variable with value reference {bad[0]}")
+        return [0] * len(vrs)
+
+    def _error_message(self, text):
+        self.log(text, Fmi2Status.error, "logStatusError")
 
     def _configure(self):
         cfg = core.ControllerConfig(n_agents=N_AGENTS)
@@ -114,23 +160,73 @@ class CoopclController(Fmi2Slave):
             else:
                 value = bool(self._ints[vr])
             core.set_parameter(cfg, path, value)
-        cfg.validate()
-        self.controller = core.CLController(cfg)
+        self.controller = core.CLController(cfg)  # validates every parameter, naming the first bad one
 
     def exit_initialization_mode(self):
         try:
             self._configure()
-        except Exception as exc:
-            self.log(f"invalid parameter: {exc}", Fmi2Status.error)
-            raise
+            self._error = None
+        except Exception as exc:  # ConfigError names the parameter; anything else must not reach pythonfmu
+            self.controller = None
+            self._error = f"invalid parameter {exc}" if isinstance(exc, core.ConfigError) else (
+                f"cannot configure the controller: {type(exc).__name__}: {exc}")
+            self._error_message(self._error)
 
     def do_step(self, current_time, step_size):
-        if self.controller is None:
-            self._configure()
+        if self.controller is None and self._error is None:
+            self.exit_initialization_mode()
+        if self._error is not None:
+            self._error_message(f"doStep at t={current_time!r}: cannot step: {self._error}")
+            return False
         try:
             y = self.controller.step(current_time, step_size, self._real[:self.n_in])
-        except Exception as exc:
-            self.log(f"doStep at t={current_time!r}: {exc}", Fmi2Status.error)
+        except Exception as exc:  # ConfigError (step size) or ValueError (non-finite input), by name
+            self._error_message(f"doStep at t={current_time!r}: {exc}")
             return False
         self._real[self.n_in:self.n_in + self.n_out] = y
         return True
+
+    # FMU state: everything, as plain data (see core.CLController.get_state).
+    def _get_fmu_state(self):
+        return {
+            "format": STATE_FORMAT,
+            "real": self._real.copy(),
+            "ints": [[vr, v] for vr, v in self._ints.items()],
+            "error": self._error,
+            "controller": None if self.controller is None else self.controller.get_state(),
+        }
+
+    def _set_fmu_state(self, state):
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            why = state.get("why", "") if isinstance(state, dict) else ""
+            self._error_message("fmi2SetFMUstate: not a state of this FMU" + (f" ({why})" if why else ""))
+            return
+        ctrl = state["controller"]
+        if state["real"].shape != self._real.shape or (ctrl is not None and ctrl["config"]["n_agents"] != N_AGENTS):
+            self._error_message(f"fmi2SetFMUstate: the state is of an FMU for another number of agents, not {N_AGENTS}")
+            return
+        try:
+            controller = None
+            if ctrl is not None:
+                controller = core.CLController(core.ControllerConfig(n_agents=N_AGENTS))
+                controller.set_state(ctrl)
+        except Exception as exc:  # a damaged state: say so, keep the instance as it was
+            self._error_message(f"fmi2SetFMUstate: cannot restore the controller: {type(exc).__name__}: {exc}")
+            return
+        self._real[:] = state["real"]
+        self._ints = {int(vr): int(v) for vr, v in state["ints"]}
+        self._error = state["error"]
+        self.controller = controller
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return core.state_to_bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        # No instance to log to here, and an exception would be fmi2Fatal: a bad blob becomes a state
+        # that fmi2SetFMUstate rejects with fmi2Error and this reason.
+        try:
+            return core.state_from_bytes(data)
+        except Exception as exc:
+            return {"format": "invalid", "why": f"cannot deserialise: {type(exc).__name__}: {exc}"}

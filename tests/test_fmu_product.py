@@ -1,0 +1,534 @@
+"""The controller FMU as a product (issue 5): self-describing, stateful, replayable in other
+masters, several instances per process, and fmi2Error (never a silent NaN) for bad calls."""
+import ctypes
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import excited_inputs
+from controller_fmu.build import UNITS, build_fmu, cached_fmu
+from controller_fmu.core import CLController, ControllerConfig, get_parameter, parameter_table, signal_table
+from orchestrator.controllers import ControllerError, FmuController
+
+FMI2_ERROR = 3
+H = 1e-3
+
+
+@pytest.fixture(scope="session")
+def fmu1(fmu_cache):
+    return cached_fmu(1)
+
+
+# ------------------------------------------------------------------ self-describing
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_model_description_is_complete(tmp_path, n):
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    path = build_fmu(n, tmp_path)
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    assert md.description and "numpy" in md.description
+    assert md.generationTool.startswith("coopcl ") and "pythonfmu 0.7" in md.generationTool
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.coSimulation.modelIdentifier == f"coopcl_controller_n{n}"
+    defined = {u.name for u in md.unitDefinitions}
+    assert {"m", "m/s", "N", "kg"} <= defined <= set(UNITS)
+    by_name = {v.name: v for v in md.modelVariables}
+    for name, _, unit, desc in signal_table(n):
+        assert by_name[name].unit == (unit or None) and by_name[name].description == desc
+    defaults = ControllerConfig(n_agents=n)
+    for name, kind, unit, desc, path_ in parameter_table(n):
+        v = by_name[name]
+        assert v.causality == "parameter" and v.description == desc and v.unit == (unit or None)
+        start = {"Real": float, "Integer": int, "Boolean": lambda s: s in (True, "true", "1")}[kind](v.start)
+        assert start == get_parameter(defaults, path_), name  # the paper's defaults
+    assert by_name["agent[1].pos.x"].unit == "m" and by_name["agent[1].vel.x"].unit == "m/s"
+    assert by_name["agent[1].F.x"].unit == "N" and by_name["payload.M_hat"].unit == "kg"
+    assert all(v.description for v in md.modelVariables)
+
+
+def test_core_ships_under_a_coopcl_module_name(fmu2):
+    import zipfile
+
+    with zipfile.ZipFile(fmu2) as z:
+        names = z.namelist()
+        script = z.read("resources/slavemodule.txt").decode()
+    cores = [f for f in names if f.startswith("resources/coopcl_clcore_")]
+    assert len(cores) == 1 and script.startswith("coopcl_clctrl_n2_")
+    slave = script.replace("coopcl_clctrl_", "coopcl_clslave_")
+    assert f"resources/{slave}.py" in names
+    with zipfile.ZipFile(fmu2) as z:
+        entry = z.read(f"resources/{script}.py").decode()
+    assert "class " not in entry and f"from {slave} import CoopclController" in entry  # see build._entry_stub
+    assert not any(f in names for f in ("resources/core.py", "resources/controller_fmu/core.py"))
+    # The status shim in front of pythonfmu's binary (Linux).
+    assert {"binaries/linux64/coopcl_controller_n2.so", "binaries/linux64/pythonfmu-export.so"} <= set(names)
+
+
+# ------------------------------------------------------------------ FMU state
+
+def _run(ctl, n, k0, k1):
+    return np.array([ctl.step(k * H, H, excited_inputs(n, k * H)).copy() for k in range(k0, k1)])
+
+
+def test_fmu_state_save_restore_replays_identically(fmu2):
+    """Save at t = 3 s, run to 5 s, restore, run to 5 s again: identical outputs. Also through
+    fmi2SerializeFMUstate into a fresh instance."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        _run(ctl, 2, 0, 3000)
+        state = ctl.fmu.getFMUstate()
+        first = _run(ctl, 2, 3000, 5000)
+        assert first[0, -1] == 1.0 and first[0, -2] > 0  # cl_active, payload lambda_min: a full state
+        ctl.fmu.setFMUstate(state)
+        second = _run(ctl, 2, 3000, 5000)
+        assert second.tobytes() == first.tobytes()
+        blob = ctl.fmu.serializeFMUstate(state)
+        ctl.fmu.freeFMUstate(state)
+    finally:
+        ctl.close()
+    fresh = FmuController(fmu2, ControllerConfig(n_agents=2, K=[10.0, 10.0]), instance_name="fresh")
+    try:
+        _run(fresh, 2, 0, 10)  # some other history, other parameters: all overwritten by the state
+        restored = fresh.fmu.deSerializeFMUstate(blob)
+        fresh.fmu.setFMUstate(restored)
+        third = _run(fresh, 2, 3000, 5000)
+        fresh.fmu.freeFMUstate(restored)
+    finally:
+        fresh.close()
+    assert third.tobytes() == first.tobytes()
+    # And the FMU is the in-process core, bit for bit.
+    core = CLController(ControllerConfig(n_agents=2))
+    _run(core, 2, 0, 3000)
+    assert _run(core, 2, 3000, 5000).tobytes() == first.tobytes()
+
+
+def test_foreign_or_broken_state_is_fmi2_error(fmu2, fmu1):
+    """A state of the N = 1 FMU, or bytes that are not a state: fmi2Error, and the instance steps on."""
+    from fmpy.fmi2 import fmi2FMUstate
+
+    one = FmuController(fmu1, ControllerConfig(n_agents=1), "one")
+    two = FmuController(fmu2, ControllerConfig(n_agents=2), "two")
+    try:
+        one.step(0.0, H, excited_inputs(1, 0.0))
+        blob = one.fmu.serializeFMUstate(one.fmu.getFMUstate())
+        f = two.fmu._functions
+        for data, why in ((blob, "another number of agents"), (b"not a state", "cannot deserialise")):
+            state = fmi2FMUstate()
+            buf = ctypes.create_string_buffer(data, len(data))
+            assert f["fmi2DeSerializeFMUstate"](two._comp, buf, len(data), ctypes.byref(state)) == 0
+            assert f["fmi2SetFMUstate"](two._comp, state) == FMI2_ERROR
+            assert why in two.messages[-1]
+            f["fmi2FreeFMUstate"](two._comp, ctypes.byref(state))
+        assert _raw(two, 0.0, H, excited_inputs(2, 0.0))[0] == 0
+    finally:
+        one.close()
+        two.close()
+
+
+# ------------------------------------------------------------------ several instances
+
+def test_two_instances_in_one_process_are_independent(fmu2, fmu1):
+    """Two teams (different parameters, different measurements), stepped interleaved, plus an
+    N = 1 FMU beside them: each equals its own in-process core bit for bit."""
+    cfg_a = ControllerConfig(n_agents=2)
+    cfg_b = ControllerConfig(n_agents=2, agent_mass=[1.0, 0.5], K=[120.0, 90.0], k_payload=0.01)
+    cfg_c = ControllerConfig(n_agents=1)
+    fmus = [FmuController(fmu2, cfg_a, "team_a"), FmuController(fmu2, cfg_b, "team_b"),
+            FmuController(fmu1, cfg_c, "solo")]
+    cores = [CLController(cfg_a), CLController(cfg_b), CLController(cfg_c)]
+    shift = [0.0, 0.37, 1.1]  # different measurements for each team
+    try:
+        for k in range(2000):
+            for f, c, s, n in zip(fmus, cores, shift, (2, 2, 1)):
+                u = excited_inputs(n, k * H + s)
+                assert f.step(k * H, H, u).tobytes() == c.step(k * H, H, u).tobytes()
+    finally:
+        for f in fmus:
+            f.close()
+    assert cores[0].theta_c_hat.tobytes() != cores[1].theta_c_hat.tobytes()
+
+
+def test_each_instance_gets_its_own_messages(fmu2):
+    """An error in one team's instance is reported to that instance's logger only, and a logger
+    of an instance that is gone is never called (fmpy's logger proxy is one per process)."""
+    gone = FmuController(fmu2, ControllerConfig(n_agents=2), "gone")
+    gone.close()
+    del gone
+    a = FmuController(fmu2, ControllerConfig(n_agents=2), "team_a")
+    b = FmuController(fmu2, ControllerConfig(n_agents=2), "team_b")
+    try:
+        u = excited_inputs(2, 0.0)
+        a.step(0.0, H, u)
+        u[5] = float("nan")  # agent[1].pos.z
+        with pytest.raises(ControllerError, match=r"agent\[1\]\.pos\.z"):
+            b.step(0.0, H, u)
+        assert not any("non-finite" in m for m in a.messages)
+        assert any("non-finite value in agent[1].pos.z" in m for m in b.messages)
+    finally:
+        a.close()
+        b.close()
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+
+
+def test_fifty_instantiate_reset_free_cycles(fmu2):
+    """50 x (instantiate, initialise, 20 steps, reset, initialise, 20 steps, free): same outputs every
+    cycle, before and after reset; sys.path does not grow; RSS does not grow, and the Python objects
+    left per cycle are the few that pythonfmu's findClass leaks (the slave class itself used to leak
+    with them, 30-50 KiB per instance: see build._entry_stub)."""
+    import gc
+    import sys
+    import tracemalloc
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu2))
+    unzipdir = extract(str(fmu2))
+    by_name = {v.name: v.valueReference for v in md.modelVariables}
+    ins = [by_name[n] for n, c, _, _ in signal_table(2) if c == "input"]
+    outs = [by_name[n] for n, c, _, _ in signal_table(2) if c == "output"]
+
+    def twenty_steps(fmu):
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        ys = []
+        for k in range(20):
+            fmu.setReal(ins, excited_inputs(2, k * H).tolist())
+            fmu.doStep(k * H, H)
+            ys.append(fmu.getReal(outs))
+        return np.array(ys)
+
+    reference = None
+
+    def cycle(i):
+        nonlocal reference
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                        instanceName=f"cycle{i}")
+        fmu.instantiate()
+        a = twenty_steps(fmu)
+        fmu.reset()
+        b = twenty_steps(fmu)
+        fmu.terminate()
+        fmu.freeInstance()
+        if reference is None:
+            reference = a
+        assert a.tobytes() == reference.tobytes() and b.tobytes() == reference.tobytes()
+
+    n_path = len(sys.path)
+    rss = []
+    for i in range(50):
+        cycle(i)
+        gc.collect()
+        rss.append(_rss_kib())
+    assert len(sys.path) == n_path  # pythonfmu adds the resources folder at every instantiation; we take it off
+    # 20 more cycles, counting the Python objects left behind (tracemalloc inflates RSS, so not above).
+    tracemalloc.start()
+    try:
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for i in range(20):
+            cycle(50 + i)
+        gc.collect()
+        per_cycle = (tracemalloc.get_traced_memory()[0] - before) / 20 / 1024
+    finally:
+        tracemalloc.stop()
+    print(f"50 cycles: RSS {rss[9]} -> {rss[-1]} KiB after cycles 10 and 50; "
+          f"then {per_cycle:.2f} KiB of Python objects left per cycle")
+    assert rss[-1] - rss[9] < 512
+    assert per_cycle < 8.0  # measured 3.3 here; with the slave class in the entry module it was 30-50
+
+
+# ------------------------------------------------------------------ errors: fmi2Error, by name
+
+def _raw(ctl, t, h, u):
+    """One step through the raw C API: (status of fmi2DoStep, outputs read afterwards)."""
+    ctl._np_in[:] = u
+    assert ctl._set_real(ctl._comp, ctl._vr_in, ctl._n_in, ctl._buf_in) == 0
+    status = ctl._do_step(ctl._comp, t, h, 1)
+    assert ctl._get_real(ctl._comp, ctl._vr_out, ctl._n_out, ctl._buf_out) == 0
+    return status, ctl._np_out.copy()
+
+
+@pytest.mark.parametrize("h", [0.0, -1e-3, float("nan")])
+def test_bad_step_size_is_fmi2_error(fmu2, h):
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        ok, y0 = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        status, y = _raw(ctl, H, h, excited_inputs(2, H))
+        assert (ok, status) == (0, FMI2_ERROR)
+        assert "step size" in ctl.messages[-1] and "> 0" in ctl.messages[-1]
+        assert y.tobytes() == y0.tobytes()  # outputs untouched: the last good step's, never NaN
+        assert _raw(ctl, H, H, excited_inputs(2, H))[0] == 0  # the instance is still usable
+    finally:
+        ctl.close()
+
+
+def test_tau_not_a_multiple_of_the_step_is_fmi2_error_at_the_first_step(fmu2):
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2, tau=0.1005))  # valid alone; not with h = 1 ms
+    try:
+        status, y = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        assert status == FMI2_ERROR and "tau: must be a whole multiple of the step" in ctl.messages[-1]
+        assert np.all(y == 0.0)  # the start values, never NaN
+    finally:
+        ctl.close()
+
+
+@pytest.mark.parametrize("name, value", [("agent[2].vel.x", float("nan")), ("payload.vel.z", float("inf")),
+                                         ("v_d.y", float("-inf")), ("agent[1].f.z", float("nan"))])
+def test_non_finite_input_is_fmi2_error(fmu2, name, value):
+    from controller_fmu.core import signal_names
+
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        _raw(ctl, 0.0, H, excited_inputs(2, 0.0))
+        u = excited_inputs(2, H)
+        u[signal_names(2)[0].index(name)] = value
+        status, y = _raw(ctl, H, H, u)
+        assert status == FMI2_ERROR
+        assert f"non-finite value in {name}" in ctl.messages[-1]
+        assert np.all(np.isfinite(y))
+    finally:
+        ctl.close()
+
+
+def test_unknown_value_reference_is_fmi2_error(fmu2):
+    """A value reference the FMU does not have: fmi2Error, and the instance lives on (an exception would
+    have been fmi2Fatal, with pythonfmu's Python object behind the instance freed)."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    f = ctl.fmu._functions
+    try:
+        vr = (ctypes.c_uint * 1)(100000)
+        real, integer = (ctypes.c_double * 1)(), (ctypes.c_int * 1)()
+        assert f["fmi2GetReal"](ctl._comp, vr, 1, real) == FMI2_ERROR
+        assert "value reference 100000" in ctl.messages[-1]
+        assert f["fmi2SetReal"](ctl._comp, vr, 1, real) == FMI2_ERROR
+        assert f["fmi2GetInteger"](ctl._comp, vr, 1, integer) == FMI2_ERROR
+        assert f["fmi2SetBoolean"](ctl._comp, vr, 1, integer) == FMI2_ERROR
+        assert _raw(ctl, 0.0, H, excited_inputs(2, 0.0))[0] == 0
+    finally:
+        ctl.close()
+
+
+def test_setting_an_output_or_a_fixed_parameter_after_initialisation_is_fmi2_error(fmu2):
+    from fmpy import read_model_description
+
+    by_name = {v.name: v.valueReference for v in read_model_description(str(fmu2)).modelVariables}
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    f = ctl.fmu._functions
+    try:
+        y0 = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))[1]
+        for name, why in (("agent[1].K", "is a fixed parameter"), ("agent[1].F.x", "is an output")):
+            vr, value = (ctypes.c_uint * 1)(by_name[name]), (ctypes.c_double * 1)(1.0)
+            assert f["fmi2SetReal"](ctl._comp, vr, 1, value) == FMI2_ERROR
+            assert ctl.messages[-1] == f"fmi2SetReal: {name} {why}" + (
+                ": set it before fmi2ExitInitializationMode" if "parameter" in why else "")
+        vr, one = (ctypes.c_uint * 1)(by_name["stack_size"]), (ctypes.c_int * 1)(3)
+        assert f["fmi2SetInteger"](ctl._comp, vr, 1, one) == FMI2_ERROR
+        status, y1 = _raw(ctl, H, H, excited_inputs(2, H))
+        core = CLController(ControllerConfig(n_agents=2))
+        core.step(0.0, H, excited_inputs(2, 0.0))
+        assert status == 0 and y1.tobytes() == core.step(H, H, excited_inputs(2, H)).tobytes()  # nothing changed
+        assert y0[0] != 1.0
+    finally:
+        ctl.close()
+
+
+def _init_status(fmu_path, **params):
+    """fmi2ExitInitializationMode's status and the FMU's messages, with these parameters set."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+
+    md = read_model_description(str(fmu_path))
+    by_name = {v.name: v for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
+    messages = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: messages.append((status, msg.decode())))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu.instantiate(loggingOn=False, callbacks=cb)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    for name, value in params.items():
+        vr = [by_name[name].valueReference]
+        if by_name[name].type == "Integer":
+            fmu.setInteger(vr, [value])
+        else:
+            fmu.setReal(vr, [value])
+    raw = fmu._functions  # the C functions themselves: fmpy's wrappers raise on fmi2Error
+    status = raw["fmi2ExitInitializationMode"](fmu.component)
+    step = raw["fmi2DoStep"](fmu.component, 0.0, H, 1)
+    fmu.freeInstance()
+    return status, step, messages
+
+
+@pytest.mark.parametrize("name, value, why", [
+    ("agent[2].m", 0.0, "must be > 0"), ("agent[1].m", -0.75, "must be > 0"),
+    ("agent[1].K", -150.0, "must be > 0"), ("k_agent", -0.0033, "must be >= 0"),
+    ("mu_payload", -1e-6, "must be > 0"), ("gamma0_agent", float("nan"), "finite"),
+    ("stack_size", 0, "must be an integer >= 1"),
+])
+def test_bad_parameter_is_fmi2_error_naming_it(fmu2, name, value, why):
+    cfg = ControllerConfig(n_agents=2)
+    if name.startswith("agent["):
+        key = {"m": "agent_mass", "K": "K"}[name.split(".")[1]]
+        getattr(cfg, key)[int(name[6]) - 1] = value
+    else:
+        setattr(cfg, name, value)
+    pattern = "invalid parameter " + name.replace("[", r"\[").replace("]", r"\]") + ": .*" + why
+    with pytest.raises(ControllerError, match="exitInitializationMode failed: " + pattern):
+        FmuController(fmu2, cfg)
+    # The raw status codes, with the host's logging off: fmi2Error from exitInitializationMode and from
+    # every doStep after it (never fmi2Fatal, never fmi2OK with NaN outputs), and the messages still
+    # reach the host's logger, with status fmi2Error.
+    status, step, messages = _init_status(fmu2, **{name: value})
+    assert (status, step) == (FMI2_ERROR, FMI2_ERROR)
+    assert len(messages) == 2 and all(st == FMI2_ERROR and f"invalid parameter {name}: " in m for st, m in messages)
+
+
+# ------------------------------------------------------------------ other masters
+
+def _read_log(run_dir):
+    with open(run_dir / "log.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def _signals(header, data):
+    ins = [n for n, c, _, _ in signal_table(2) if c == "input"]
+    outs = [n for n, c, _, _ in signal_table(2) if c == "output"]
+    col = {n: i for i, n in enumerate(header)}
+    return ins, outs, data[:, 0], data[:, [col[n] for n in ins]], data[:, [col[n] for n in outs]]
+
+
+def test_libcosimpy_replays_a_recorded_run_to_1e_12(recorded_example1):
+    """Open Simulation Platform's libcosim (C++) as the master: the logged measurements go in, the
+    FMU's outputs must equal the orchestrator's logged outputs (3 s of paper example 1, 1 ms)."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy is not installed (it comes with .[test] on Linux x86_64)")
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    record = json.loads((recorded_example1 / "fmu.json").read_text())
+    header, data = _read_log(recorded_example1)
+    ins, outs, t, u, y_logged = _signals(header, data)
+    assert len(t) == 3001 and np.all(np.diff(t) > 0)
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(step_size=1_000_000)  # ns: h = 1 ms
+    slave = ex.add_local_slave(local_slave=CosimLocalSlave(fmu_path=record["fmu"], instance_name="controller"))
+    variables = {v.name.decode(): v for v in ex.slave_variables(slave)}
+    kinds = {CosimVariableType.REAL: ([], ex.real_initial_value, float, "last_real_values"),
+             CosimVariableType.INTEGER: ([], ex.integer_initial_value, int, "last_integer_values"),
+             CosimVariableType.BOOLEAN: ([], ex.boolean_initial_value, bool, "last_boolean_values")}
+    for name, value in record["parameters"].items():
+        v = variables[name]
+        names, set_initial, cast, _ = kinds[CosimVariableType(v.type)]  # v.type is a plain int
+        assert set_initial(slave, v.reference, cast(value)), name
+        names.append(name)
+    manipulator = CosimManipulator.create_override()
+    observer = CosimObserver.create_last_value()
+    ex.add_manipulator(manipulator=manipulator)
+    ex.add_observer(observer=observer)
+    vr_in = [variables[n].reference for n in ins]
+    vr_out = [variables[n].reference for n in outs]
+    y = np.empty_like(y_logged)
+    for k in range(len(t)):
+        # libcosim sets the overridden inputs, then calls doStep(t_k, h); the outputs it then observes
+        # are those our log stamps t_k.
+        assert manipulator.slave_real_values(slave, vr_in, u[k].tolist())
+        assert ex.step()
+        y[k] = observer.last_real_values(slave, vr_out)
+    assert ex.status().current_time == len(t) * 1_000_000
+    # Every parameter of fmu.json reached the FMU (read back through libcosim).
+    for names, _, cast, getter in kinds.values():
+        got = getattr(observer, getter)(slave, [variables[n].reference for n in names])
+        assert [cast(g) for g in got] == [cast(record["parameters"][n]) for n in names]
+    err = np.abs(y - y_logged)
+    print(f"libcosimpy replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
+    assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
+
+
+def test_fmpy_simulate_fmu_replays_a_recorded_run(recorded_example1):
+    """fmpy's own master with the logged measurements as its input table. fmpy stamps the outputs read
+    after doStep(t_k, h) with t_k + h, so its row k + 1 is our row k."""
+    import fmpy
+
+    record = json.loads((recorded_example1 / "fmu.json").read_text())
+    header, data = _read_log(recorded_example1)
+    ins, outs, t, u, y_logged = _signals(header, data)
+    table = np.zeros(len(t), dtype=[("time", np.float64)] + [(n, np.float64) for n in ins])
+    table["time"] = t
+    for j, n in enumerate(ins):
+        table[n] = u[:, j]
+    steps = len(t) - 1
+    res = fmpy.simulate_fmu(record["fmu"], stop_time=steps * H, step_size=H, output_interval=H, input=table,
+                            start_values=record["parameters"], output=outs)
+    assert len(res) == steps + 1
+    y = np.column_stack([res[n] for n in outs])[1:]
+    err = np.abs(y - y_logged[:steps])
+    print(f"fmpy.simulate_fmu replay: max |y - y_log| = {err.max():.3e} over {y.size} values")
+    assert np.all(err <= 1e-12), f"{outs[int(np.argmax(err.max(axis=0)))]} differs by {err.max():.3e}"
+
+
+# ------------------------------------------------------------------ fmu-info and the README
+
+def test_fmu_info_prints_every_variable(fmu2, tmp_path):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "fmu-info", str(fmu2)], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("coopcl_controller_n2.fmu: coopcl_controller_n2 (FMI 2.0 Co-Simulation")
+    assert "canGetAndSetFMUstate" in r.stdout and "pythonfmu 0.7" in r.stdout
+    header = next(line for line in lines if line.startswith("name "))
+    assert header.split() == ["name", "causality", "type", "unit", "start", "description"]
+    rows = {line.split()[0]: line.split() for line in lines[lines.index(header) + 2:]}
+    assert len(rows) == len(signal_table(2)) + len(parameter_table(2))
+    assert rows["agent[2].F.y"][1:4] == ["output", "Real", "N"]
+    assert rows["agent[1].m"][1:5] == ["parameter", "Real", "kg", "0.75"]
+    assert rows["stack_size"][1:4] == ["parameter", "Integer", "10"]  # no unit: the start follows
+    bad = subprocess.run([sys.executable, "-m", "orchestrator.cli", "fmu-info", str(tmp_path / "none.fmu")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and bad.stderr.strip() == f"coopcl: {tmp_path / 'none.fmu'}: no such file"
+
+
+def test_readme_signal_table_is_generated_and_current(fmu2):
+    from conftest import ROOT
+    from orchestrator.fmu_info import readme_block
+
+    assert readme_block(fmu2) in (ROOT / "README.md").read_text(), "run `make readme`"
+
+
+def test_example_replay_script_runs_without_coopcl(recorded_example1):
+    """examples/replay_libcosimpy.py: the hand-over recipe for users of other tools, end to end."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy is not installed (it comes with .[test] on Linux x86_64)")
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "replay_libcosimpy.py"), str(recorded_example1)],
+                       capture_output=True, text=True, cwd=recorded_example1)
+    assert r.returncode == 0, r.stdout + r.stderr[-2000:]
+    assert "3001 steps of 0.001 s, 26 outputs: max |y - y_log| = " in r.stdout
