@@ -58,15 +58,34 @@ def timed(fn) -> float:
     return time.perf_counter() - t0
 
 
-def record_inputs(scn: dict, tmp: Path):
-    """Run once in-process, logging every step: the replay material."""
-    scn = dict(scn)
-    run_scenario(scn, tmp / "rec", controller="inprocess", log_every_step=True)
-    data = np.loadtxt(tmp / "rec" / "log.csv", delimiter=",", skiprows=1)
+def record_inputs(scn: dict):
+    """Run once in-process, keeping every step's inputs, outputs and log row in memory: the replay material."""
+    from orchestrator.profiles import make_profile
+
     n = len(scn["agents"])
-    n_in = 3 + 9 * n + 3
-    n_out = 9 * n + 4 + n + 2
-    return data, data[:, 1:1 + n_in], data[:, 1 + n_in:1 + n_in + n_out]
+    h = scn["step"]
+    steps = int(round(scn["duration"] / h))
+    ctl = CLController(controller_config(scn))
+    plant = PointMassPlant(plant_config(scn))
+    vd_of = make_profile(scn["desired_velocity"])
+    n_in = 3 + 9 * n
+    U = np.zeros((steps + 1, n_in + 3))
+    Y = np.zeros((steps + 1, ctl.n_outputs))
+    rows = np.zeros((steps + 1, len(log_columns(n))))
+    for k in range(steps + 1):
+        u = U[k]
+        u[:3] = vd_of(k * h)
+        a = u[3:n_in].reshape(n, 3, 3)
+        a[:, 0], a[:, 1], a[:, 2] = plant.pos[:n], plant.vel[:n], plant.contact_forces()
+        u[n_in:] = plant.vel[n]
+        Y[k] = ctl.step(k * h, h, u)
+        rows[k, 0] = k * h
+        rows[k, 1:1 + len(u)] = u
+        rows[k, 1 + len(u):1 + len(u) + len(Y[k])] = Y[k]
+        if k < steps:
+            plant.advance(Y[k, :9 * n].reshape(n, 3, 3)[:, 0])
+    plant.close()
+    return rows, U, Y
 
 
 def bench_plant(scn, F_rec) -> float:
@@ -185,7 +204,7 @@ def main(argv=None) -> int:
             scn = scenario(n, args.duration)
             fmu = cached_fmu(n)
             steps = int(round(scn["duration"] / scn["step"]))
-            data, U, Y = record_inputs(scn, tmp)
+            data, U, Y = record_inputs(scn)
             F = Y[:, :9 * n].reshape(len(Y), n, 3, 3)[:, :, 0]
             r = {"N": n, "steps": steps}
             r["full_fmu_s"] = med([bench_full(scn, tmp, "fmu") for _ in range(args.repeat)])

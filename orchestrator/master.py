@@ -192,7 +192,9 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
             a[:, 1] = plant.vel[:n]
             a[:, 2] = plant.contact_forces()
             u[n_in:] = plant.vel[n]
-            cause = _watchdog(t, u, plant, wd)
+            # Bounds at every log row (so the last row logged precedes the stop); a non-finite
+            # state in between is refused by the controller, which names the signal.
+            cause = _watchdog(t, u, plant, wd) if k % log_every == 0 else ""
             if cause:
                 status, t_stop, message = "diverged", t, cause
                 break
