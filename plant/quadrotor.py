@@ -42,7 +42,7 @@ import numpy as np
 
 from .contact import contact_force, deflection_for_force
 from .flight import FlightController, QuadrotorParams, cross, euler_zyx
-from .world import PlantConfig, _Client, pybullet
+from .world import PlantConfig, PyBulletWorld, _Client, pybullet
 
 __all__ = ["QuadrotorPlant", "QuadrotorPlantConfig", "extra_columns"]
 
@@ -78,7 +78,7 @@ def _rotations(quats) -> np.ndarray:
     ], axis=1).reshape(-1, 3, 3)
 
 
-class QuadrotorPlant:
+class QuadrotorPlant(PyBulletWorld):
     """N rigid quadrotors with flight controllers and a payload, in a private PyBullet DIRECT client."""
 
     def __init__(self, cfg: QuadrotorPlantConfig):
@@ -138,17 +138,6 @@ class QuadrotorPlant:
                           localInertiaDiagonal=[float(x) for x in inertia])
         return body
 
-    def close(self) -> None:
-        if self.client is not None:
-            pybullet.disconnect(self.client)
-            self.client = None
-
-    def __del__(self):  # pragma: no cover - best effort
-        try:
-            self.close()
-        except Exception:
-            pass
-
     # ---------------------------------------------------------------- state
     def _read(self) -> None:
         pb = self._pb
@@ -205,12 +194,6 @@ class QuadrotorPlant:
         return {"fraction": (self.sat_substeps / total).tolist(), "first_step": list(self.sat_first_step),
                 "substeps": self.sat_substeps.tolist(), "total_substeps": self.steps * self.cfg.substeps}
 
-    def set_payload_mass(self, mass: float) -> None:
-        """Change the true payload mass (picking up or dropping part of the load)."""
-        self._pb.changeDynamics(self.payload, -1, mass=float(mass))
-
-    def dynamics_info(self) -> list[tuple]:
-        return [self._pb.getDynamicsInfo(b, -1) for b in self.bodies]
 
     # ---------------------------------------------------------------- step
     def advance(self, F: np.ndarray) -> None:

@@ -75,7 +75,30 @@ class PlantConfig:
     preload: bool = False  # start with springs deflected to carry the payload's weight
 
 
-class PointMassPlant:
+class PyBulletWorld:
+    """What every plant shares: its private PyBullet client (``self.client``, ``self._pb``),
+    its bodies (``self.bodies``, ``self.payload``), and their lifecycle."""
+
+    def close(self) -> None:
+        if self.client is not None:
+            pybullet.disconnect(self.client)
+            self.client = None
+
+    def __del__(self):  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def set_payload_mass(self, mass: float) -> None:
+        """Change the true payload mass (picking up or dropping part of the load)."""
+        self._pb.changeDynamics(self.payload, -1, mass=float(mass))
+
+    def dynamics_info(self) -> list[tuple]:
+        return [self._pb.getDynamicsInfo(b, -1) for b in self.bodies]
+
+
+class PointMassPlant(PyBulletWorld):
     """Point agents and a translating payload in a private PyBullet DIRECT client."""
 
     def __init__(self, cfg: PlantConfig):
@@ -115,17 +138,6 @@ class PointMassPlant:
         pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0)
         return body
 
-    def close(self) -> None:
-        if self.client is not None:
-            pybullet.disconnect(self.client)
-            self.client = None
-
-    def __del__(self):  # pragma: no cover - best effort
-        try:
-            self.close()
-        except Exception:
-            pass
-
     # ---------------------------------------------------------------- state
     def _read(self) -> None:
         """Read every body's state, then the deflections and contact forces it implies (once per state)."""
@@ -162,12 +174,6 @@ class PointMassPlant:
             "z": self.deflections(),
         }
 
-    def set_payload_mass(self, mass: float) -> None:
-        """Change the true payload mass (picking up or dropping part of the load)."""
-        self._pb.changeDynamics(self.payload, -1, mass=float(mass))
-
-    def dynamics_info(self) -> list[tuple]:
-        return [self._pb.getDynamicsInfo(b, -1) for b in self.bodies]
 
     # ---------------------------------------------------------------- step
     def advance(self, F: np.ndarray) -> None:
