@@ -42,7 +42,7 @@ import numpy as np
 
 from .contact import contact_force, deflection_for_force
 from .flight import FlightController, QuadrotorParams, cross, euler_zyx
-from .world import PlantConfig, PyBulletWorld, _Client, pybullet
+from .world import MAX_VELOCITY, PlantConfig, PyBulletWorld, _Client, pybullet
 
 __all__ = ["QuadrotorPlant", "QuadrotorPlantConfig", "extra_columns"]
 
@@ -134,7 +134,7 @@ class QuadrotorPlant(PyBulletWorld):
         pb = self._pb
         body = pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
                                   basePosition=list(map(float, position)))
-        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0,
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=MAX_VELOCITY,
                           localInertiaDiagonal=[float(x) for x in inertia])
         return body
 

@@ -55,6 +55,11 @@ def _import_pybullet():
 
 pybullet = _import_pybullet()
 
+# PyBullet clamps every velocity coordinate of a body at 100 (m/s, rad/s) unless told
+# otherwise: an unmodelled limit, like its default damping. Lifted far out of reach; the
+# watchdog's max_speed is the bound a run is held to.
+MAX_VELOCITY = 1e6
+
 from .contact import contact_force, deflection_for_force
 
 
@@ -135,7 +140,7 @@ class PointMassPlant(PyBulletWorld):
         pb = self._pb
         body = pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=-1,
                                   baseVisualShapeIndex=-1, basePosition=list(map(float, position)))
-        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0)
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, maxJointVelocity=MAX_VELOCITY)
         return body
 
     # ---------------------------------------------------------------- state

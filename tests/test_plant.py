@@ -77,3 +77,16 @@ def test_measure_hides_truth():
     m = plant.measure()
     assert set(m) == {"pos", "vel", "f", "payload_vel"}
     plant.close()
+
+
+def test_pybullet_velocity_clamp_is_lifted():
+    """PyBullet clamps each velocity coordinate at 100 by default: an unmodelled limit."""
+    plant = make(n=1, gravity=0.0, k=1e-9)
+    pb = plant._pb
+    pb.resetBaseVelocity(plant.agents[0], [150.0, -120.0, 0.0], [0.0, 0.0, 130.0])
+    plant._read()
+    plant.advance(np.zeros((1, 3)))
+    lin, ang = pb.getBaseVelocity(plant.agents[0])
+    np.testing.assert_allclose(lin, [150.0, -120.0, 0.0], rtol=1e-9)
+    np.testing.assert_allclose(ang, [0.0, 0.0, 130.0], rtol=1e-9)
+    plant.close()
