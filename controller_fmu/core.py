@@ -28,6 +28,10 @@ __all__ = ["ControllerConfig", "CLController", "ConfigError", "signal_names", "s
            "signal_table", "parameter_table"]
 
 
+DEFAULT_K = 150.0  # N s/m, the paper's K_i = diag(150, 150, 150)
+DEFAULT_AGENT_MASS = 0.75  # kg, the paper's m_i
+
+
 class ConfigError(ValueError):
     """A controller parameter is outside its valid range."""
 
@@ -74,9 +78,9 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         n = self.n_agents
         if not self.agent_mass:
-            self.agent_mass = [0.75] * n
+            self.agent_mass = [DEFAULT_AGENT_MASS] * n
         if not self.K:
-            self.K = [150.0] * n
+            self.K = [DEFAULT_K] * n
         if not self.C_hat0:
             self.C_hat0 = [[0.0, 0.0, 0.0] for _ in range(n)]
 

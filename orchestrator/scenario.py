@@ -25,35 +25,31 @@ PROFILES = ("constant", "exp_ramp", "paper_piecewise", "table", "exp_steps")
 
 # The [controller] table: key -> (kind, default). Defaults are the paper's values where
 # it gives them and the choices of docs/decisions.md where it does not.
-CONTROLLER_KEYS: dict[str, tuple[str, Any]] = {
-    "mode": ("choice:fmu,inprocess", "fmu"),
-    "K": ("posfloat_or_list", 150.0),
-    "mu_agent": ("posfloat", 1e-6),
-    "mu_payload": ("posfloat", 1e-6),
-    "k_agent": ("nonneg", 0.0033),
-    "k_payload": ("nonneg", 0.0033),
-    "alpha_agent": ("posfloat", 1.0),
-    "alpha_payload": ("posfloat", 1.0),
-    "beta_agent": ("posfloat", 1.0),
-    "beta_payload": ("posfloat", 1.0),
-    "gamma0_agent": ("posfloat", 1000.0),
-    "gamma0_payload": ("posfloat", 1000.0),
-    "gamma_max": ("posfloat", 1e8),
-    "tau": ("posfloat", 0.1),
-    "stack_size": ("posint", 10),
-    "dwell_time": ("nonneg", 0.05),
-    "t_collect": ("nonneg", 1.0),
-    "cl_enabled": ("bool", True),
-    "quadrature": ("choice:trapezoid,rectangle", "trapezoid"),
-    "change_rel": ("nonneg", 0.05),
-    "change_abs": ("nonneg", 0.1),
-    "change_window": ("nonneg", 0.1),
-    "change_arm_time": ("nonneg", 1.0),
-    "C_hat0": ("vec3_or_list", [0.0, 0.0, 0.0]),
-    "F_d_hat0": ("vec3", [0.0, 0.0, 0.0]),
-    "M_hat0": ("nonneg", 0.0),
-    "agent_mass": ("posfloat_list_or_none", None),  # the masses the controller believes; default: the true ones
-}
+def _controller_keys() -> dict[str, tuple[str, Any]]:
+    """The [controller] table. Every default is ControllerConfig's (one place): the paper's
+    values where it gives them, the choices of docs/decisions.md where it does not."""
+    from dataclasses import MISSING, fields
+
+    from controller_fmu.core import DEFAULT_K, ControllerConfig
+
+    kinds = {"mu_agent": "posfloat", "mu_payload": "posfloat", "k_agent": "nonneg", "k_payload": "nonneg",
+             "alpha_agent": "posfloat", "alpha_payload": "posfloat", "beta_agent": "posfloat",
+             "beta_payload": "posfloat", "gamma0_agent": "posfloat", "gamma0_payload": "posfloat",
+             "gamma_max": "posfloat", "tau": "posfloat", "stack_size": "posint", "dwell_time": "nonneg",
+             "t_collect": "nonneg", "cl_enabled": "bool", "quadrature": "choice:trapezoid,rectangle",
+             "change_rel": "nonneg", "change_abs": "nonneg", "change_window": "nonneg", "change_arm_time": "nonneg"}
+    defaults = {f.name: f.default for f in fields(ControllerConfig) if f.default is not MISSING}
+    theta_c0 = ControllerConfig(n_agents=1).theta_c_hat0
+    keys: dict[str, tuple[str, Any]] = {"mode": ("choice:fmu,inprocess", "fmu"), "K": ("posfloat_or_list", DEFAULT_K)}
+    keys.update({k: (kind, defaults[k]) for k, kind in kinds.items()})
+    keys["C_hat0"] = ("vec3_or_list", [0.0, 0.0, 0.0])
+    keys["F_d_hat0"] = ("vec3", list(theta_c0[:3]))
+    keys["M_hat0"] = ("nonneg", theta_c0[3])
+    keys["agent_mass"] = ("posfloat_list_or_none", None)  # the masses the controller believes; default: the true ones
+    return keys
+
+
+CONTROLLER_KEYS = _controller_keys()
 
 TOP_KEYS = {
     "name": ("str", None),

@@ -139,3 +139,15 @@ def test_resolved_scenarios_round_trip(name, tmp_path):
     path.write_text(dumps_toml(scn))
     again = load_scenario(path)
     assert again == scn
+
+
+def test_scenario_controller_defaults_are_the_cores():
+    """A scenario that sets no [controller] key runs the core's own defaults (one place)."""
+    from controller_fmu.core import ControllerConfig
+    from orchestrator.master import controller_config
+    from orchestrator.scenario import resolve
+
+    doc = {"name": "x", "payload": {"mass": 1.0}, "contact": {"stiffness": 1e4},
+           "desired_velocity": {"profile": "exp_ramp"},
+           "agents": [{"mass": 0.75, "attach": [0.0, 0.1, 0.0], "drag": [0.2, 0.2, 0.2]}]}
+    assert controller_config(resolve(doc)).as_dict() == ControllerConfig(n_agents=1).as_dict()
