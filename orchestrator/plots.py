@@ -11,11 +11,18 @@ import numpy as np
 __all__ = ["plot_run", "plot_cl_comparison", "plot_excitation"]
 
 
-def plot_run(run_dir: str | Path) -> list[Path]:
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(run_dir: str | Path) -> list[Path]:
+    plt = _pyplot()
     import pandas as pd
 
     from .scenario import load_scenario
@@ -133,10 +140,7 @@ def _load(run):
 
 def plot_cl_comparison(run_on, run_off, out_png) -> Path:
     """Parameter errors of the same run with and without concurrent learning (the paper's claim)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
     for run, ls, label in ((run_on, "-", "CL on"), (run_off, "--", "CL off")):
@@ -168,10 +172,7 @@ def plot_cl_comparison(run_on, run_off, out_png) -> Path:
 
 def plot_excitation(run_dither, run_none, out_png) -> Path:
     """C_hat^z with and without the z dither, and what the dither costs in contact-force error."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
     for run, ls, label in ((run_dither, "-", "with z dither"), (run_none, "--", "no excitation")):

@@ -169,17 +169,6 @@ class QuadrotorPlant(PyBulletWorld):
         """f_i = grad P(z_i), (N, 3): force of quadrotor i on the payload (eq. 4)."""
         return contact_force(self.cfg.contact_model, self.cfg.stiffness, self.deflections())
 
-    def measure(self) -> dict[str, np.ndarray]:
-        return {
-            "pos": self.pos[:self.n].copy(),
-            "vel": self.vel[:self.n].copy(),
-            "f": self.contact_forces(),
-            "payload_vel": self.vel[self.n].copy(),
-        }
-
-    def truth(self) -> dict[str, np.ndarray]:
-        return {"payload_pos": self.pos[self.n].copy(), "z": self.deflections()}
-
     def extras(self) -> np.ndarray:
         """The values of :func:`extra_columns` now: attitudes (rad), rotor speeds (rad/s),
         thrust (N), saturation flag of the last communication step, payload attitude."""

@@ -82,7 +82,11 @@ class PlantConfig:
 
 class PyBulletWorld:
     """What every plant shares: its private PyBullet client (``self.client``, ``self._pb``),
-    its bodies (``self.bodies``, ``self.payload``), and their lifecycle."""
+    its bodies (``self.bodies``, ``self.payload``), their lifecycle, and the sensor view.
+
+    A plant provides ``n``, ``pos`` and ``vel`` (rows: agents, then the payload),
+    ``contact_forces()``, ``deflections()`` and ``advance(F)``.
+    """
 
     def close(self) -> None:
         if self.client is not None:
@@ -101,6 +105,21 @@ class PyBulletWorld:
 
     def dynamics_info(self) -> list[tuple]:
         return [self._pb.getDynamicsInfo(b, -1) for b in self.bodies]
+
+    def measure(self) -> dict[str, np.ndarray]:
+        """What the sensors see at the current time (copies)."""
+        return {
+            "pos": self.pos[:self.n].copy(),
+            "vel": self.vel[:self.n].copy(),
+            "f": self.contact_forces().copy(),
+            "payload_vel": self.vel[self.n].copy(),
+        }
+
+    def truth(self) -> dict[str, np.ndarray]:
+        return {
+            "payload_pos": self.pos[self.n].copy(),
+            "z": self.deflections().copy(),
+        }
 
 
 class PointMassPlant(PyBulletWorld):
@@ -163,22 +182,6 @@ class PointMassPlant(PyBulletWorld):
     def contact_forces(self) -> np.ndarray:
         """f_i = grad P(z_i), (N, 3): force of agent i on the payload (eq. 4), at the current state. Read-only."""
         return self._f
-
-    def measure(self) -> dict[str, np.ndarray]:
-        """What the sensors see at the current time (copies)."""
-        return {
-            "pos": self.pos[:self.n].copy(),
-            "vel": self.vel[:self.n].copy(),
-            "f": self.contact_forces(),
-            "payload_vel": self.vel[self.n].copy(),
-        }
-
-    def truth(self) -> dict[str, np.ndarray]:
-        return {
-            "payload_pos": self.pos[self.n].copy(),
-            "z": self.deflections(),
-        }
-
 
     # ---------------------------------------------------------------- step
     def advance(self, F: np.ndarray) -> None:
