@@ -170,9 +170,13 @@ def bench_full(scn, tmp: Path, controller: str) -> float:
 
 
 def peak_rss(duration: float) -> float:
-    """MiB, a fresh process running paper example 1 for `duration` s through the FMU."""
+    """MiB, a fresh process running paper example 1 for `duration` s through the FMU.
+
+    Read from VmHWM, the new address space's own high-water mark: getrusage's ru_maxrss
+    survives execve on Linux, so in a child it would report this (large) process's peak.
+    """
     code = (
-        "import resource, sys, tempfile\n"
+        "import sys, tempfile\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
         "from orchestrator.scenario import load_scenario\n"
         "from orchestrator.master import run_scenario\n"
@@ -180,10 +184,11 @@ def peak_rss(duration: float) -> float:
         f"scn['duration'] = {duration!r}\n"
         "with tempfile.TemporaryDirectory() as d:\n"
         "    run_scenario(scn, d)\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM:')][0]\n"
+        "print(int(hwm.split()[1]))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return int(out.stdout.strip().splitlines()[-1]) / 1024.0
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0  # kB -> MiB
 
 
 def main(argv=None) -> int:
