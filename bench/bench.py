@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
 import subprocess
 import sys
@@ -90,7 +89,6 @@ def record_inputs(scn: dict):
 
 def bench_plant(scn, F_rec) -> float:
     plant = PointMassPlant(plant_config(scn))
-    n = len(scn["agents"])
     steps = len(F_rec) - 1
 
     def loop():

@@ -117,10 +117,6 @@ def log_columns(n: int, vehicle: str = "point") -> list[str]:
     return ["time", *ins, *outs, *truth, *extra]
 
 
-class _Stop(Exception):
-    pass
-
-
 def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = None, fmu_path: Path | None = None,
                  log_every_step: bool = False, progress: bool = False) -> RunResult:
     """Run a resolved scenario and write its run folder. Never raises for a diverging run."""

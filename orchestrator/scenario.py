@@ -169,8 +169,6 @@ def resolve(doc: dict, label: str = "<scenario>", base: Path | None = None) -> d
             if key not in AGENT_KEYS:
                 raise err(f"agents[{i}].{key}", f"unknown key (known: {', '.join(sorted(AGENT_KEYS))})")
         out["agents"].append({k: _value(a, k, s, f"agents[{i}].{k}", err) for k, s in AGENT_KEYS.items()})
-    if out["name"] is None:
-        raise err("name", "missing")
     n = len(out["agents"])
 
     # Cross-key rules.

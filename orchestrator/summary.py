@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from controller_fmu.core import ControllerConfig
-from plant.contact import contact_force  # noqa: F401  (documentation: f = grad P)
 
 __all__ = ["summarise", "truth_vectors", "settling_time", "mass_truth"]
 

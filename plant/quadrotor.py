@@ -153,6 +153,9 @@ class QuadrotorPlant(PyBulletWorld):
                 w_world[j] = w
         self.R[:] = _rotations(quats)
         self.W[:] = np.einsum("nji,nj->ni", self.R[:self.n], w_world)  # R^T w
+        quad, pay = self._attach_points()  # the deflections and contact forces of this state, once
+        self._z = quad - pay
+        self._f = contact_force(self.cfg.contact_model, self.cfg.stiffness, self._z)
 
     def _attach_points(self) -> tuple[np.ndarray, np.ndarray]:
         """World positions of the quadrotors' and the payload's attachment points, (N, 3) each."""
@@ -161,13 +164,12 @@ class QuadrotorPlant(PyBulletWorld):
         return quad, self.pos[self.n] + r
 
     def deflections(self) -> np.ndarray:
-        """z_i, (N, 3): quadrotor attachment point minus payload attachment point (eq. 3)."""
-        quad, pay = self._attach_points()
-        return quad - pay
+        """z_i, (N, 3): quadrotor attachment point minus payload attachment point (eq. 3). Read-only."""
+        return self._z
 
     def contact_forces(self) -> np.ndarray:
         """f_i = grad P(z_i), (N, 3): force of quadrotor i on the payload (eq. 4)."""
-        return contact_force(self.cfg.contact_model, self.cfg.stiffness, self.deflections())
+        return self._f
 
     def extras(self) -> np.ndarray:
         """The values of :func:`extra_columns` now: attitudes (rad), rotor speeds (rad/s),

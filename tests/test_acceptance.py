@@ -6,7 +6,6 @@ committed reference in results/.
 """
 import json
 
-import numpy as np
 import pytest
 
 from conftest import ROOT, scenario_file

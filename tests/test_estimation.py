@@ -1,6 +1,5 @@
 """Closed-loop properties of the estimator, with the real PyBullet plant, in-process."""
 import numpy as np
-import pytest
 
 from controller_fmu.core import CLController
 from orchestrator.master import controller_config, plant_config

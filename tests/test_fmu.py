@@ -1,13 +1,11 @@
 """The controller FMU: valid FMI 2.0, and bit-identical to the in-process core."""
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from controller_fmu.build import build_fmu
 from controller_fmu.core import ControllerConfig, signal_names
-from orchestrator.controllers import ControllerError, FmuController, InProcessController
+from orchestrator.controllers import ControllerError, FmuController
 from orchestrator.master import run_scenario
 
 

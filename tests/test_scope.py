@@ -2,7 +2,6 @@
 
 Each test is a full run of a built-in scenario through the FMU, scored on its summary.
 """
-import json
 
 import numpy as np
 import pandas as pd
