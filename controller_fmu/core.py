@@ -208,6 +208,13 @@ class CLController:
     vector (order of ``signal_names(N)[1]``): the commands to hold over
     ``[t, t + h)`` and the estimates they were computed from, i.e. the
     estimates at ``t``. It then advances the estimator state to ``t + h``.
+
+    Speed (bench/README.md): what runs at every step works on flat Python lists of
+    floats, agent-major (entry ``i d + j`` is agent i, axis j), in one pass per stage,
+    because for these sizes (3 to 100 numbers) numpy's fixed cost per call is larger
+    than the arithmetic. The history stacks, which change a few times a second, are
+    numpy arrays. Plain float arithmetic also makes the per-step results the same on
+    every machine: they do not depend on the SIMD or BLAS kernels numpy picks.
     """
 
     def __init__(self, config: ControllerConfig):
@@ -222,24 +229,28 @@ class CLController:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         c, n, d = self.config, self.n, self.d
+        nd = n * d
         self.m = np.asarray(c.agent_mass, dtype=float)
         self.K = np.asarray(c.K, dtype=float)
-        self.theta_hat = np.array(c.C_hat0, dtype=float)[:, :d].copy()  # (N, d) drag estimates
+        # Estimates: theta_i (drag, eq. 14) flat (N d); theta_c = [F_d, M_c] (d + 1) (eq. 22).
+        self._th = [float(x) for row in c.C_hat0 for x in row[:d]]
         tc0 = np.asarray(c.theta_c_hat0, dtype=float)
-        self.theta_c_hat = np.concatenate([tc0[:d], tc0[3:4]])  # (d+1,) [F_d, M_c]
+        self.theta_c_hat = np.concatenate([tc0[:d], tc0[3:4]])
         # Gamma is kept in information form Gamma^-1: (20)/(25) are linear in it.
-        self.gamma_inv = np.full((n, d), 1.0 / c.gamma0_agent)  # diagonal for the agents
+        # Agents: diagonal, flat (N d). Payload: (d+1) x (d+1).
+        self._gi = [1.0 / c.gamma0_agent] * nd
         self.gamma_inv_c = np.eye(d + 1) / c.gamma0_payload
-        self._gic_lower = 1.0 / c.gamma0_payload  # lower bound on lambda_min(gamma_inv_c)
-        # Y_f = [I_d, g e3] (eq. 11); in the plane gravity does not act: [I_2, 0].
-        self.Y_f = np.zeros((d, d + 1))
-        self.Y_f[:, :d] = np.eye(d)
-        if d == 3:
-            self.Y_f[2, 3] = c.g
+        self._gic_lower = 1.0 / c.gamma0_payload  # lower bound on lambda_min(Gamma_c^-1)
+        # g e3 (in the plane gravity does not act); Y_f = [I_d, g e3] (eq. 11).
         self.grav = np.zeros(d)
         if d == 3:
             self.grav[2] = c.g
-        self._grav_nd = np.tile(self.grav, n)
+        # Per-entry constants of the flat per-step lists.
+        self._grav_l = self.grav.tolist()
+        self._negK_l = [-float(k) for k in self.K]
+        self._inv_m_l = [1.0 / float(m) for m in self.m]
+        self._neg_inv_m_l = [-x for x in self._inv_m_l]
+        self._mg_l = [[float(m) * gj for gj in self._grav_l] for m in self.m]  # m_i g e3
         # History stacks (eqs. 17, 18, 23). Agents: G is diagonal, stored as (N, M, d).
         M = c.stack_size
         self.stack_G = np.zeros((n, M, d))
@@ -258,66 +269,136 @@ class CLController:
         self.sum_GcPc = np.zeros(d + 1)
         self.lambda_min_c = 0.0
         self.lambda_max_c = 0.0
+        self._lam_out = [0.0] * (n + 1)
         # Screens and caches, refreshed whenever a stack changes (_offer_agent, _payload_stack_changed).
         self._agents_filling = True
-        self._arange_n = np.arange(n)
-        self._j_star = np.zeros(n, dtype=int)  # the weakest axis of each agent's script-G
-        self._min_g2 = np.zeros(n)  # the smallest stored G_{s, j*}^2
-        self._v_min_c = np.zeros(d + 1)  # eigenvector of lambda_min(script-G_c)
+        self._j_star = [0] * n  # the weakest axis of each agent's script-G
+        self._min_g2 = [0.0] * n  # the smallest stored G_{s, j*}^2
+        self._v_min_c = [0.0] * (d + 1)  # eigenvector of lambda_min(script-G_c)
+        self._sum_minus_GG_c = np.zeros((M, d + 1, d + 1))
         self._min_q_c = 0.0  # min_s |G_s^T v|^2
         self._gamma_floor = 1.0 / c.gamma_max
         self._consistent_since = None  # change detection: start of the current consistent stretch
         self._mismatch_since = None
         self.change_armed = False
         self.stack_purges = 0  # times the payload stack was emptied
-        # Window integrals: cumulative sums sampled at every step, in a ring buffer.
-        # Row layout: [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t] (see _record)
-        self._row_len = 3 * n * d + 2 * d + 1
-        self._n_int = 2 * n * d + d  # the integrals' part of a row
-        self._rect, self._prev_rect = np.zeros(n * d), np.zeros(n * d)
-        self._trap, self._prev_trap = np.zeros(self._n_int), np.zeros(self._n_int)
-        self._inv_m = 1.0 / self.m[:, None]
-        self._neg_inv_m = -self._inv_m
+        # Window integrals: cumulative sums sampled at every step, kept in a ring of rows.
+        # Row layout: [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t] (see step).
+        self._row_len = 3 * nd + 2 * d + 1
+        self._n_int = 2 * nd + d  # the integrals' part of a row
+        self._cum = [0.0] * self._row_len
+        self._prev_rect = [0.0] * nd  # the previous sample of F_i/m_i - g e3
+        self._prev_trap = [0.0] * self._n_int  # ... of [-f_i/m_i, ||x_i'|| x_i'/m_i, sum f_i]
         self._trapezoid = c.quadrature == "trapezoid"
-        self._ring: np.ndarray | None = None
+        self._ring: list | None = None
         self._n_win: int | None = None  # tau / h, fixed by the first step
         self._k = 0
         self._h: float | None = None
-        self._cum = np.zeros(self._row_len)
         self.cl_active = False
-        self._out = np.zeros(self.n_outputs)
+        self._phi = [0.0] * nd  # this step's Phi_i (eq. 15), for the update
+        self._out = [0.0] * self.n_outputs
+        self._out_arr = np.zeros(self.n_outputs)
 
     # ------------------------------------------------------------ the step
     def step(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
-        c, n, d = self.config, self.n, self.d
+        n, d = self.n, self.d
         if not h > 0 or not math.isfinite(h):
             raise ConfigError(f"step size: must be a finite number > 0, got {h!r}")
-        u = np.asarray(u, dtype=float)
-        if not math.isfinite(u.sum()) and not np.all(np.isfinite(u)):  # one reduction; the exact test on failure
-            raise ValueError(f"input: non-finite value in {_first_bad(u, n)}")
+        ul = u.tolist() if type(u) is np.ndarray else np.asarray(u, dtype=float).tolist()
+        if len(ul) != self.n_inputs:
+            raise ValueError(f"input: needs {self.n_inputs} values, got {len(ul)}")
+        if not math.isfinite(sum(ul)) and not all(map(math.isfinite, ul)):  # one sum; the exact test on failure
+            raise ValueError(f"input: non-finite value in {_first_bad(np.asarray(ul), n)}")
         if self._h is None:
             self._start(h)
-        elif not math.isclose(h, self._h, rel_tol=1e-9, abs_tol=0.0):
+        elif h != self._h and not math.isclose(h, self._h, rel_tol=1e-9, abs_tol=0.0):
             raise ConfigError(f"step size: must stay {self._h!r}, got {h!r}")
 
-        v_d = u[0:d]
-        agents = u[3:3 + 9 * n].reshape(n, 3, 3)  # [pos, vel, f] x xyz
-        v = agents[:, 1, :d]
-        f = agents[:, 2, :d]
-        v_c = u[3 + 9 * n:3 + 9 * n + d]
-
-        speed = np.sqrt(np.einsum("ij,ij->i", v, v))
-        Yv = speed[:, None] * v  # ||x_i'|| x_i'
-        xi = v - v_d  # xi_i = x_i' - v^d
-        fd_hat = (self.Y_f @ self.theta_c_hat) / n  # (11)
-        F = -self.K[:, None] * xi + fd_hat + self.m[:, None] * self.grav + self.theta_hat * Yv  # (12)
-
-        self._write_outputs(F, fd_hat)
-        self._record(t, h, F, f, Yv, v, v_c)
+        nd = n * d
+        li = self._n_int
+        th, out, phi = self._th, self._out, self._phi
+        cum, prev_rect, prev_trap = self._cum, self._prev_rect, self._prev_trap
+        grav, negK, inv_m, neg_inv_m, mg = self._grav_l, self._negK_l, self._inv_m_l, self._neg_inv_m_l, self._mg_l
+        sqrt = math.sqrt
+        thc = self.theta_c_hat.tolist()
+        vd = ul[0:d]
+        # (11): f_hat^d = Y_f theta_hat_c / N, Y_f = [I_d, g e3]
+        fd = [x / n for x in thc[:d]]
+        if d == 3:
+            fd[2] = (thc[2] + grav[2] * thc[3]) / n
+        # Window integrals (eqs. 13, 16 corrected; 23), advanced to the samples at t. Row layout
+        # [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t]:
+        #   CH integrates f_o = (F_i - f_i)/m_i - g e3: F_i/m_i - g e3 is held over each step, so its
+        #      integral is exact as a rectangle sum; -f_i/m_i is sampled;
+        #   CY integrates Y_i/m_i (sampled), Cf_sum sum_i f_i (sampled).
+        # Sampled signals by the trapezoidal rule (rectangle: the previous sample only); no
+        # increment at k = 0, where the integrals start. prev_trap: [-f_i/m_i, Y_i/m_i, sum f_i].
+        if self._k == 0:
+            w_prev = w_cur = w_rect = 0.0
+        elif self._trapezoid:
+            w_prev, w_cur, w_rect = 0.5 * h, 1.0, h
+        else:
+            w_prev, w_cur, w_rect = h, 0.0, h
+        fsum = [0.0] * d
+        xsum = [0.0] * d
+        e = 0  # flat index i d + j
+        for i in range(n):
+            b = 3 + 9 * i
+            v = ul[b + 3:b + 3 + d]
+            f = ul[b + 6:b + 6 + d]
+            s2 = 0.0
+            for x in v:
+                s2 += x * x
+            speed = sqrt(s2)
+            nK, im, nim, mgi = negK[i], inv_m[i], neg_inv_m[i], mg[i]
+            o = 9 * i
+            for j in range(d):
+                vj = v[j]
+                xi = vj - vd[j]  # xi_i = x_i' - v^d
+                yv = speed * vj  # Y_i = ||x_i'|| x_i'
+                tj = th[e]
+                F = nK * xi + fd[j] + mgi[j] + tj * yv  # (12)
+                out[o] = F
+                out[o + 3] = tj
+                out[o + 6] = fd[j]
+                o += 1
+                fj = f[j]
+                a = fj * nim
+                y = yv * im
+                cum[e] = (cum[e] + (prev_trap[e] + a * w_cur) * w_prev) + w_rect * prev_rect[e]
+                ey = nd + e
+                cum[ey] += (prev_trap[ey] + y * w_cur) * w_prev
+                prev_rect[e] = F * im - grav[j]
+                prev_trap[e] = a
+                prev_trap[ey] = y
+                cum[li + e] = vj
+                fsum[j] += fj
+                xsum[j] += xi
+                phi[e] = speed * xi * vj  # (15), with xi_i (not xi_1) in the first entry
+                e += 1
+        ef = 2 * nd
+        for j in range(d):
+            cum[ef] += (prev_trap[ef] + fsum[j] * w_cur) * w_prev
+            prev_trap[ef] = fsum[j]
+            ef += 1
+        base = 9 * n
+        out[base:base + d] = thc[:d]
+        out[base + 3] = thc[d]
+        out[base + 4:base + 5 + n] = self._lam_out  # lambda_min of the stacks these estimates came from
+        out[base + 5 + n] = 1.0 if self.cl_active else 0.0  # the flag these estimates were updated with
+        vc0 = 3 + 9 * n
+        cum[li + nd:li + nd + d] = ul[vc0:vc0 + d]
+        cum[-1] = t
+        ring = self._ring
+        ring[self._k % len(ring)][:] = cum
+        if self._k >= self._n_win:
+            self._candidate(t, cum, ring[(self._k - self._n_win) % len(ring)], thc)
+        c = self.config
         self.cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
-        self._update_estimates(h, v, speed, xi)
+        self._update_estimates(xsum)
         self._k += 1
-        return self._out
+        self._out_arr[:] = out
+        return self._out_arr
 
     def _start(self, h: float) -> None:
         c = self.config
@@ -328,7 +409,7 @@ class CLController:
             raise ConfigError(f"dwell_time: must be 0 or at least one step ({h!r}), got {c.dwell_time!r}")
         self._h = h
         self._n_win = n_win
-        self._ring = np.zeros((n_win + 1, self._row_len))
+        self._ring = [[0.0] * self._row_len for _ in range(n_win + 1)]
         # Constants of the estimator update for this step size.
         self._e_agent = math.exp(-c.beta_agent * h)
         self._e_payload = math.exp(-c.beta_payload * h)
@@ -341,75 +422,20 @@ class CLController:
         self._cache_agent_rates()
         self._cache_payload_rates()
 
-    def _write_outputs(self, F: np.ndarray, fd_hat: np.ndarray) -> None:
-        n, d = self.n, self.d
-        out = self._out
-        agent = out[:9 * n].reshape(n, 3, 3)
-        agent[:, 0, :d] = F
-        agent[:, 1, :d] = self.theta_hat
-        agent[:, 2, :d] = fd_hat
-        base = 9 * n
-        out[base:base + d] = self.theta_c_hat[:d]
-        out[base + 3] = self.theta_c_hat[d]
-        out[base + 4:base + 4 + n] = self.lambda_min
-        out[base + 4 + n] = self.lambda_min_c
-        out[base + 5 + n] = 1.0 if self.cl_active else 0.0
-
     # ------------------------------------------------- integrals and stacks
-    def _record(self, t, h, F, f, Yv, v, v_c) -> None:
-        """Advance the cumulative integrals to the sample at t and push a ring row.
-
-        Row layout: [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t]: the integrals first,
-        so that one vector operation advances all of them. Per sample,
-          rect = F_i/m_i - g e3      held over each step: its integral is exact as a rectangle sum;
-          trap = [-f_i/m_i, ||x_i'|| x_i'/m_i, sum f_i]   sampled: trapezoidal rule (or rectangle).
-        CH integrates f_o = (F_i - f_i)/m_i - g e3 (eq. 13, corrected), CY the drag regressor Y_i.
-        """
-        n, d = self.n, self.d
-        nd = n * d
-        li = self._n_int
-        rect, trap = self._rect, self._trap
-        np.multiply(F, self._inv_m, out=rect.reshape(n, d))
-        rect -= self._grav_nd
-        np.multiply(f, self._neg_inv_m, out=trap[:nd].reshape(n, d))
-        np.multiply(Yv, self._inv_m, out=trap[nd:2 * nd].reshape(n, d))
-        np.sum(f, axis=0, out=trap[2 * nd:])
-        cum = self._cum
-        if self._k > 0:
-            hp = self._h
-            if self._trapezoid:
-                inc = self._prev_trap + trap
-                inc *= 0.5 * hp
-            else:
-                inc = self._prev_trap * hp
-            cum[:li] += inc
-            cum[:nd] += hp * self._prev_rect
-        cum[li:li + nd] = v.ravel()
-        cum[li + nd:li + nd + d] = v_c
-        cum[-1] = t
-        # the current samples become the previous ones (swap the buffers, no copies)
-        self._rect, self._prev_rect = self._prev_rect, rect
-        self._trap, self._prev_trap = self._prev_trap, trap
-        ring = self._ring
-        ring[self._k % ring.shape[0]] = cum
-        if self._k >= self._n_win:
-            self._candidate(t, cum - ring[(self._k - self._n_win) % ring.shape[0]])
-
-    def _candidate(self, t: float, w: np.ndarray) -> None:
-        """Offer the window [t - tau, t] to every history stack (singular-value maximisation).
+    def _candidate(self, t: float, cum: list, old: list, thc: list) -> None:
+        """Offer the window [t - tau, t] (cum - old; thc: theta_hat_c at t) to every history stack (singular-value maximisation).
 
         A full stack takes the candidate in place of the stored point whose replacement
         gives the largest lambda_min, if that is larger than the current one and the dwell
         time has passed. Exact screens skip the eigenvalue work when no replacement can
-        raise lambda_min (see _screen_agents and the Rayleigh bound below); what they let
-        through is decided exactly as without them.
+        raise lambda_min (see the agents' screen and the Rayleigh bound below); what they
+        let through is decided exactly as without them. The window is formed in full
+        only for a stack that may take it.
         """
         c, n, d = self.config, self.n, self.d
         nd = n * d
-        tau_w = w[-1]  # exact window length
-        G = w[nd:2 * nd].reshape(n, d)  # integral of Y_i (diagonal)  (16)
-        Pc = w[2 * nd:2 * nd + d]  # integral of sum f_i  (23)
-        dvc = w[3 * nd + d:3 * nd + 2 * d]  # x_c'(t) - x_c'(t - tau)
+        tau_w = cum[-1] - old[-1]  # exact window length
         M = c.stack_size
         due = c.dwell_time - 1e-9 * self._h
 
@@ -417,32 +443,55 @@ class CLController:
         if self._agents_filling:
             todo = range(n)
         else:
-            ready = (t - self.stack_changed_at) >= due
-            todo = np.flatnonzero(ready & self._screen_agents(G)) if ready.any() else ()
-        if len(todo):
+            # Replacing point s changes lambda_min = script-G_{j*} by G_{j*}^2 - G_{s,j*}^2: unless the
+            # candidate's G_{j*}^2 exceeds the smallest stored one, nothing can raise lambda_min
+            # (a relative margin of 1e-12 keeps rounding out).
+            todo = []
+            changed_at = self.stack_changed_at
+            for i in range(n):
+                e = nd + i * d + self._j_star[i]
+                g = cum[e] - old[e]
+                if g * g > self._min_g2[i] * (1.0 - 1e-12) and t - changed_at[i] >= due:
+                    todo.append(i)
+        if todo:
+            w = np.subtract(cum, old)
+            G = w[nd:2 * nd].reshape(n, d)  # integral of Y_i (diagonal)  (16)
             R = w[0:nd].reshape(n, d) - w[2 * nd + d:3 * nd + d].reshape(n, d)  # H - P = G theta_i  (16, corrected)
             for i in todo:
                 self._offer_agent(i, t, G, R, due)
             self._agents_filling = bool((self.stack_count < M).any())
 
+        # One pass over the axes: the window's P_c (integral of sum f_i, eq. 23), a = dv_c + g tau e3
+        # (dv_c = x_c'(t) - x_c'(t - tau)), and |P_c - G_c^T theta_hat_c|^2 for change detection.
+        o_pc, o_dv = 2 * nd, 3 * nd + d
+        grav, mass = self._grav_l, thc[d]
+        Pc, a = [0.0] * d, [0.0] * d
+        r2 = p2 = 0.0
+        for j in range(d):
+            pc = cum[o_pc + j] - old[o_pc + j]
+            aj = (cum[o_dv + j] - old[o_dv + j]) + tau_w * grav[j]
+            r = pc - tau_w * thc[j] - mass * aj
+            r2 += r * r
+            p2 += pc * pc
+            Pc[j], a[j] = pc, aj
         if c.change_rel > 0 and self.cl_active:
-            self._detect_change(t, tau_w, dvc, Pc)
+            self._detect_change(t, tau_w, r2, p2)
         # Payload: script-G_c = sum G G^T is (d+1) x (d+1); G_{k,c} = [tau I; (dv_c + g tau e3)^T].
-        a = dvc + tau_w * self.grav
         if self.stack_count_c < M:
             s = self.stack_count_c
             self.stack_count_c += 1
         elif t - self.stack_changed_at_c >= due:
             v = self._v_min_c
-            gv = tau_w * v[:d] + v[d] * a  # G_c^T v
             # Rayleigh bound: lambda_min(G - G_s G_s^T + G_c G_c^T) <= lambda_min(G) - |G_s^T v|^2 + |G_c^T v|^2,
             # so if |G_c^T v|^2 is below every |G_s^T v|^2 (with a margin far above rounding) nothing improves.
-            if gv @ gv < self._min_q_c - 1e-10 * self.lambda_max_c:
+            q = 0.0
+            for j in range(d):
+                gv = tau_w * v[j] + v[d] * a[j]  # G_c^T v
+                q += gv * gv
+            if q < self._min_q_c - 1e-10 * self.lambda_max_c:
                 return
             Gc = self._payload_G(tau_w, a)
-            GG = Gc @ Gc.T
-            old = np.einsum("kab,kcb->kac", self.stack_Gc, self.stack_Gc)
-            trial = self.sum_GcGc[None] - old + GG[None]
+            trial = self._sum_minus_GG_c + (Gc @ Gc.T)[None]  # script-G_c with point s replaced, for every s
             lam = np.linalg.eigvalsh(trial)[:, 0]
             s = int(np.argmax(lam))
             if not lam[s] > self.lambda_min_c:
@@ -454,10 +503,10 @@ class CLController:
         self.stack_changed_at_c = t
         self._payload_stack_changed()
 
-    def _payload_G(self, tau_w: float, a: np.ndarray) -> np.ndarray:
+    def _payload_G(self, tau_w: float, a: list) -> np.ndarray:
         d = self.d
         Gc = np.zeros((d + 1, d))  # G_{k,c}: transpose of the integral of Y_c (21, 23)
-        Gc[:d, :d] = tau_w * np.eye(d)
+        Gc.flat[0:d * d:d + 1] = tau_w  # tau I
         Gc[d, :] = a
         return Gc
 
@@ -470,21 +519,14 @@ class CLController:
         self.lambda_min_c = max(float(ev[0]), 0.0)
         self.lambda_max_c = float(ev[-1])
         if self.stack_count_c == c.stack_size:
+            # script-G_c less each stored point's G G^T: what a trial replacement starts from
+            self._sum_minus_GG_c = self.sum_GcGc[None] - np.einsum("kab,kcb->kac", self.stack_Gc, self.stack_Gc)
             v = np.linalg.eigh(self.sum_GcGc)[1][:, 0]
             q = np.einsum("kab,a->kb", self.stack_Gc, v)
-            self._v_min_c = v
+            self._v_min_c = v.tolist()
             self._min_q_c = float((q * q).sum(axis=1).min())
+        self._lam_out[self.n] = self.lambda_min_c
         self._cache_payload_rates()
-
-    def _screen_agents(self, G: np.ndarray) -> np.ndarray:
-        """Agents for which replacing some stored point might raise lambda_min.
-
-        lambda_min = script-G_{j*} for j* the weakest axis. Replacing point s changes it by
-        G_{j*}^2 - G_{s,j*}^2, so unless the candidate's G_{j*}^2 exceeds the smallest stored
-        one, no replacement can raise lambda_min (a relative margin of 1e-12 keeps rounding out).
-        """
-        g2 = G[self._arange_n, self._j_star]
-        return g2 * g2 > self._min_g2 * (1.0 - 1e-12)
 
     def _offer_agent(self, i: int, t: float, G: np.ndarray, R: np.ndarray, due: float) -> None:
         M = self.config.stack_size
@@ -509,26 +551,19 @@ class CLController:
         j = int(np.argmin(self.sum_GG[i]))
         self._j_star[i] = j
         self._min_g2[i] = float((self.stack_G[i, :self.stack_count[i], j] ** 2).min())
+        self._lam_out[i] = float(self.lambda_min[i])
         self._cache_agent_rates()
 
-    def _detect_change(self, t: float, tau_w: float, dvc: np.ndarray, Pc: np.ndarray) -> None:
+    def _detect_change(self, t: float, tau_w: float, r2: float, p2: float) -> None:
         """Empty the payload stack when new windows keep contradicting theta_hat_c.
 
-        Mismatch: the mean force residual |P_c - G_c^T theta_hat_c| / tau of the newest window.
-        It is compared with change_rel |P_c| / tau + change_abs. Detection arms only after
-        change_arm_time of consistent data (mismatch below half the threshold), so the
-        initial convergence never triggers it; it disarms when it fires.
+        Mismatch: the mean force residual |P_c - G_c^T theta_hat_c| / tau of the newest window
+        (r2 is its square times tau^2, p2 = |P_c|^2). It is compared with change_rel |P_c| / tau
+        + change_abs. Detection arms only after change_arm_time of consistent data (mismatch
+        below half the threshold), so the initial convergence never triggers it; it disarms
+        when it fires.
         """
         c = self.config
-        d = self.d
-        th = self.theta_c_hat.tolist()
-        pc, dv, gr = Pc.tolist(), dvc.tolist(), self.grav.tolist()
-        mass = th[d]
-        r2 = p2 = 0.0
-        for j in range(d):  # P_c - G_c^T theta_hat_c, one axis at a time
-            r = pc[j] - tau_w * th[j] - mass * (dv[j] + tau_w * gr[j])
-            r2 += r * r
-            p2 += pc[j] * pc[j]
         mismatch = math.sqrt(r2) / tau_w
         threshold = c.change_rel * math.sqrt(p2) / tau_w + c.change_abs
         eps = 1e-9 * self._h
@@ -558,12 +593,12 @@ class CLController:
 
     # ---------------------------------------------------- estimator update
     def _cache_agent_rates(self) -> None:
-        """Terms of (19), (20) that change only with the stacks (same operations, same bits)."""
+        """Terms of (19), (20) that change only with the stacks, as flat lists."""
         c = self.config
         rate = (c.k_agent / (1.0 + c.alpha_agent * self.lambda_max))[:, None] * self.sum_GG
-        self._gi_rate = self._c1_agent * rate
-        self._kh_GR = self._kh_agent * self.sum_GR
-        self._kh_GG = self._kh_agent * self.sum_GG
+        self._gi_rate = (self._c1_agent * rate).ravel().tolist()
+        self._kh_GR = (self._kh_agent * self.sum_GR).ravel().tolist()
+        self._kh_GG = (self._kh_agent * self.sum_GG).ravel().tolist()
 
     def _cache_payload_rates(self) -> None:
         c = self.config
@@ -573,25 +608,37 @@ class CLController:
         self._kh_GcPc = self._kh_payload * self.sum_GcPc
         self._kh_GcGc = self._kh_payload * self.sum_GcGc
 
-    def _update_estimates(self, h: float, v, speed, xi) -> None:
-        """Integrate (14), (19), (20) and (22), (24), (25) over [t, t + h]."""
+    def _update_estimates(self, xsum: list) -> None:
+        """Integrate (14), (19), (20) and (22), (24), (25) over [t, t + h].
+
+        ``xsum`` is sum_i xi_i; this step's Phi_i (eq. 15) is in ``_phi``.
+        """
         floor = self._gamma_floor
         active = self.cl_active
+        th, gi_l, phi = self._th, self._gi, self._phi
+        hmu = self._hmu_agent
 
         # Agents. d(Gamma^-1)/dt = -beta Gamma^-1 + k script-G / (1 + alpha ||script-G||)  (20),
-        # integrated exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max.
-        gi = self.gamma_inv * self._e_agent
+        # integrated exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max
+        # (written so that a NaN is kept, not floored away).
+        e = self._e_agent
         if active:
-            gi += self._gi_rate
-        np.maximum(gi, floor, out=gi)
-        self.gamma_inv = gi
-        Phi = speed[:, None] * xi * v  # (15), with xi_i (not xi_1) in the first entry
-        # (14) + (19), linearly implicit in theta_hat so the stiff CL term cannot overshoot:
-        # Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
-        if active:
-            self.theta_hat = (gi * self.theta_hat - self._hmu_agent * Phi + self._kh_GR) / (gi + self._kh_GG)
+            # (14) + (19), linearly implicit in theta_hat so the stiff CL term cannot overshoot:
+            # Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
+            rate, khGR, khGG = self._gi_rate, self._kh_GR, self._kh_GG
+            for q in range(len(th)):
+                gi = gi_l[q] * e + rate[q]
+                if floor > gi:
+                    gi = floor
+                gi_l[q] = gi
+                th[q] = (gi * th[q] - hmu * phi[q] + khGR[q]) / (gi + khGG[q])
         else:
-            self.theta_hat = self.theta_hat - self._hmu_agent * Phi / gi
+            for q in range(len(th)):
+                gi = gi_l[q] * e
+                if floor > gi:
+                    gi = floor
+                gi_l[q] = gi
+                th[q] = th[q] - hmu * phi[q] / gi
 
         # Payload, the same in matrix form: (22), (24), (25).
         e = self._e_payload
@@ -608,28 +655,33 @@ class CLController:
             lower = float(w[0])
         self.gamma_inv_c = gic
         self._gic_lower = lower
-        Phi_c = self.Y_f.T @ xi.sum(axis=0) / self.n  # (22): (1/N) Y_f^T sum xi_i
-        rhs = gic @ self.theta_c_hat - self._hmu_payload * Phi_c
+        # (22): Phi_c = (1/N) Y_f^T sum_i xi_i, Y_f = [I_d, g e3]
+        n = self.n
+        phic = [x / n for x in xsum]
+        phic.append(self._grav_l[2] * xsum[2] / n if self.d == 3 else 0.0)
+        # Gamma_c^-1 (theta_c+ - theta_c) = -h mu Phi_c + h k (sum G P - script-G_c theta_c+), for theta_c+
+        rhs = gic @ self.theta_c_hat - self._hmu_payload * np.array(phic)
         A = gic
         if active:
-            rhs = rhs + self._kh_GcPc
+            rhs += self._kh_GcPc
             A = gic + self._kh_GcGc
-        self.theta_c_hat = np.linalg.solve(A, rhs)
+        self.theta_c_hat = _solve(A, rhs)
 
     # ------------------------------------------------------ save / restore
     # Every attribute that step() reads or writes. tests/test_core.py checks that
     # this list covers every attribute of a stepped controller, so a new piece of
     # state cannot be left out of a saved state.
     STATE_ATTRIBUTES = (
-        "m", "K", "theta_hat", "theta_c_hat", "gamma_inv", "gamma_inv_c", "_gic_lower", "Y_f", "grav",
+        "m", "K", "_th", "theta_c_hat", "_gi", "gamma_inv_c", "_gic_lower", "grav", "_grav_l", "_negK_l", "_inv_m_l",
+        "_neg_inv_m_l", "_mg_l",
         "stack_G", "stack_R", "stack_count", "stack_changed_at", "sum_GG", "sum_GR", "lambda_min", "lambda_max",
         "stack_Gc", "stack_Pc", "stack_count_c", "stack_changed_at_c", "sum_GcGc", "sum_GcPc",
         "lambda_min_c", "lambda_max_c", "_row_len", "_ring", "_n_win", "_k", "_h", "_cum",
-        "cl_active", "_out",
-        # window-integral samples (_record)
-        "_n_int", "_rect", "_prev_rect", "_trap", "_prev_trap", "_inv_m", "_neg_inv_m", "_trapezoid", "_grav_nd",
+        "cl_active", "_out", "_out_arr", "_phi", "_lam_out",
+        # window-integral samples (step)
+        "_n_int", "_prev_rect", "_prev_trap", "_trapezoid",
         # screens and per-change caches (_candidate, _cache_*_rates) and step-size constants (_start)
-        "_agents_filling", "_arange_n", "_j_star", "_min_g2", "_v_min_c", "_min_q_c", "_gamma_floor",
+        "_agents_filling", "_j_star", "_min_g2", "_v_min_c", "_sum_minus_GG_c", "_min_q_c", "_gamma_floor",
         "_e_agent", "_e_payload", "_c1_agent", "_c1_payload", "_kh_agent", "_kh_payload", "_hmu_agent",
         "_hmu_payload", "_gi_rate", "_kh_GR", "_kh_GG", "_gic_rate", "_gic_lower_rate", "_kh_GcPc", "_kh_GcGc",
         # payload-change detection (_detect_change)
@@ -659,6 +711,17 @@ class CLController:
             setattr(self, name, _copy_value(values[name]))
 
     # ----------------------------------------------------------- accessors
+    # The estimator state as numpy arrays (copies; the controller keeps flat lists, see the class).
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Drag estimates theta_hat_i, (N, d)."""
+        return np.array(self._th).reshape(self.n, self.d)
+
+    @property
+    def gamma_inv(self) -> np.ndarray:
+        """Diagonals of Gamma_i^-1, (N, d)."""
+        return np.array(self._gi).reshape(self.n, self.d)
+
     @property
     def gamma_agents(self) -> np.ndarray:
         """Diagonals of Gamma_i, (N, d)."""
@@ -669,12 +732,20 @@ class CLController:
         return np.linalg.inv(self.gamma_inv_c)
 
 
+try:  # LAPACK's gesv without np.linalg.solve's Python wrapper (4 of its 6 us per call): the same bits
+    from numpy.linalg._umath_linalg import solve1 as _solve
+except ImportError:  # pragma: no cover - another numpy layout
+    _solve = np.linalg.solve
+
+
 _STATE_FORMAT = 1
 
 
 def _copy_value(v):
     if isinstance(v, np.ndarray):
         return v.copy()
+    if isinstance(v, list):
+        return [_copy_value(x) for x in v]
     if isinstance(v, tuple):
         return tuple(_copy_value(x) for x in v)
     return v
