@@ -30,6 +30,10 @@ __all__ = ["ControllerConfig", "CLController", "ConfigError", "signal_names", "s
 
 DEFAULT_K = 150.0  # N s/m, the paper's K_i = diag(150, 150, 150)
 DEFAULT_AGENT_MASS = 0.75  # kg, the paper's m_i
+# From this many agents on, the per-step agent arithmetic runs on (N, d) numpy arrays instead of
+# flat lists of floats: measured crossover of the two (bench/README.md). Results do not depend on
+# it: both evaluate the same operations in the same order (tests/test_core.py).
+VECTOR_MIN_AGENTS = 10
 
 
 class ConfigError(ValueError):
@@ -209,12 +213,13 @@ class CLController:
     ``[t, t + h)`` and the estimates they were computed from, i.e. the
     estimates at ``t``. It then advances the estimator state to ``t + h``.
 
-    Speed (bench/README.md): what runs at every step works on flat Python lists of
-    floats, agent-major (entry ``i d + j`` is agent i, axis j), in one pass per stage,
-    because for these sizes (3 to 100 numbers) numpy's fixed cost per call is larger
-    than the arithmetic. The history stacks, which change a few times a second, are
-    numpy arrays. Plain float arithmetic also makes the per-step results the same on
-    every machine: they do not depend on the SIMD or BLAS kernels numpy picks.
+    Speed (bench/README.md): for a few agents, the agents' per-step arithmetic works on
+    flat Python lists of floats, agent-major (entry ``i d + j`` is agent i, axis j), in
+    one pass per stage, because for arrays of 3 to 30 numbers numpy's fixed cost per call
+    is larger than the arithmetic. From ``VECTOR_MIN_AGENTS`` on, the same operations
+    run in the same order on (N, d) numpy arrays, which is cheaper for many agents and
+    gives the same bits. The history stacks, which change a few times a second, and the
+    payload's 4 x 4 update are numpy.
     """
 
     def __init__(self, config: ControllerConfig):
@@ -233,12 +238,17 @@ class CLController:
         self.m = np.asarray(c.agent_mass, dtype=float)
         self.K = np.asarray(c.K, dtype=float)
         # Estimates: theta_i (drag, eq. 14) flat (N d); theta_c = [F_d, M_c] (d + 1) (eq. 22).
-        self._th = [float(x) for row in c.C_hat0 for x in row[:d]]
+        # The agents' per-step state and constants: flat lists of floats for a few agents, (N, d)
+        # numpy arrays for many (see the class docstring); the same values either way.
+        self._vector = n >= VECTOR_MIN_AGENTS
+        per = (lambda rows: np.array(rows, dtype=float).reshape(n, -1)) if self._vector else (
+            lambda rows: [float(x) for row in rows for x in row])
+        self._th = per([row[:d] for row in c.C_hat0])  # theta_hat_i, drag (eq. 14)
         tc0 = np.asarray(c.theta_c_hat0, dtype=float)
         self.theta_c_hat = np.concatenate([tc0[:d], tc0[3:4]])
         # Gamma is kept in information form Gamma^-1: (20)/(25) are linear in it.
         # Agents: diagonal, flat (N d). Payload: (d+1) x (d+1).
-        self._gi = [1.0 / c.gamma0_agent] * nd
+        self._gi = per([[1.0 / c.gamma0_agent] * d] * n)
         self.gamma_inv_c = np.eye(d + 1) / c.gamma0_payload
         self._gic_lower = 1.0 / c.gamma0_payload  # lower bound on lambda_min(Gamma_c^-1)
         # g e3 (in the plane gravity does not act); Y_f = [I_d, g e3] (eq. 11).
@@ -247,10 +257,10 @@ class CLController:
             self.grav[2] = c.g
         # Per-entry constants of the flat per-step lists.
         self._grav_l = self.grav.tolist()
-        self._negK_l = [-float(k) for k in self.K]
-        self._inv_m_l = [1.0 / float(m) for m in self.m]
-        self._neg_inv_m_l = [-x for x in self._inv_m_l]
-        self._mg_l = [[float(m) * gj for gj in self._grav_l] for m in self.m]  # m_i g e3
+        self._negK = per([[-float(k)] for k in self.K])  # -K_i
+        self._inv_m = per([[1.0 / float(m)] for m in self.m])  # 1/m_i
+        self._neg_inv_m = per([[-1.0 / float(m)] for m in self.m])
+        self._mg = per([[float(m) * gj for gj in self._grav_l] for m in self.m])  # m_i g e3
         # History stacks (eqs. 17, 18, 23). Agents: G is diagonal, stored as (N, M, d).
         M = c.stack_size
         self.stack_G = np.zeros((n, M, d))
@@ -287,15 +297,16 @@ class CLController:
         self._row_len = 3 * nd + 2 * d + 1
         self._n_int = 2 * nd + d  # the integrals' part of a row
         self._cum = [0.0] * self._row_len
-        self._prev_rect = [0.0] * nd  # the previous sample of F_i/m_i - g e3
-        self._prev_trap = [0.0] * self._n_int  # ... of [-f_i/m_i, ||x_i'|| x_i'/m_i, sum f_i]
+        # The previous samples of F_i/m_i - g e3, -f_i/m_i, Y_i/m_i (per agent) and sum_i f_i.
+        self._prev_rect, self._prev_fm, self._prev_ym = per([[0.0] * d] * n), per([[0.0] * d] * n), per([[0.0] * d] * n)
+        self._prev_fsum = [0.0] * d
         self._trapezoid = c.quadrature == "trapezoid"
         self._ring: list | None = None
         self._n_win: int | None = None  # tau / h, fixed by the first step
         self._k = 0
         self._h: float | None = None
         self.cl_active = False
-        self._phi = [0.0] * nd  # this step's Phi_i (eq. 15), for the update
+        self._phi = per([[0.0] * d] * n)  # this step's Phi_i (eq. 15), for the update
         self._out = [0.0] * self.n_outputs
         self._out_arr = np.zeros(self.n_outputs)
 
@@ -316,71 +327,34 @@ class CLController:
 
         nd = n * d
         li = self._n_int
-        th, out, phi = self._th, self._out, self._phi
-        cum, prev_rect, prev_trap = self._cum, self._prev_rect, self._prev_trap
-        grav, negK, inv_m, neg_inv_m, mg = self._grav_l, self._negK_l, self._inv_m_l, self._neg_inv_m_l, self._mg_l
-        sqrt = math.sqrt
+        cum, out = self._cum, self._out
         thc = self.theta_c_hat.tolist()
-        vd = ul[0:d]
         # (11): f_hat^d = Y_f theta_hat_c / N, Y_f = [I_d, g e3]
         fd = [x / n for x in thc[:d]]
         if d == 3:
-            fd[2] = (thc[2] + grav[2] * thc[3]) / n
+            fd[2] = (thc[2] + self._grav_l[2] * thc[3]) / n
         # Window integrals (eqs. 13, 16 corrected; 23), advanced to the samples at t. Row layout
         # [CH (N d), CY (N d), Cf_sum (d), v (N d), v_c (d), t]:
         #   CH integrates f_o = (F_i - f_i)/m_i - g e3: F_i/m_i - g e3 is held over each step, so its
         #      integral is exact as a rectangle sum; -f_i/m_i is sampled;
         #   CY integrates Y_i/m_i (sampled), Cf_sum sum_i f_i (sampled).
         # Sampled signals by the trapezoidal rule (rectangle: the previous sample only); no
-        # increment at k = 0, where the integrals start. prev_trap: [-f_i/m_i, Y_i/m_i, sum f_i].
+        # increment at k = 0, where the integrals start.
         if self._k == 0:
-            w_prev = w_cur = w_rect = 0.0
+            w = (0.0, 0.0, 0.0)
         elif self._trapezoid:
-            w_prev, w_cur, w_rect = 0.5 * h, 1.0, h
+            w = (0.5 * h, 1.0, h)
         else:
-            w_prev, w_cur, w_rect = h, 0.0, h
-        fsum = [0.0] * d
-        xsum = [0.0] * d
-        e = 0  # flat index i d + j
-        for i in range(n):
-            b = 3 + 9 * i
-            v = ul[b + 3:b + 3 + d]
-            f = ul[b + 6:b + 6 + d]
-            s2 = 0.0
-            for x in v:
-                s2 += x * x
-            speed = sqrt(s2)
-            nK, im, nim, mgi = negK[i], inv_m[i], neg_inv_m[i], mg[i]
-            o = 9 * i
-            for j in range(d):
-                vj = v[j]
-                xi = vj - vd[j]  # xi_i = x_i' - v^d
-                yv = speed * vj  # Y_i = ||x_i'|| x_i'
-                tj = th[e]
-                F = nK * xi + fd[j] + mgi[j] + tj * yv  # (12)
-                out[o] = F
-                out[o + 3] = tj
-                out[o + 6] = fd[j]
-                o += 1
-                fj = f[j]
-                a = fj * nim
-                y = yv * im
-                cum[e] = (cum[e] + (prev_trap[e] + a * w_cur) * w_prev) + w_rect * prev_rect[e]
-                ey = nd + e
-                cum[ey] += (prev_trap[ey] + y * w_cur) * w_prev
-                prev_rect[e] = F * im - grav[j]
-                prev_trap[e] = a
-                prev_trap[ey] = y
-                cum[li + e] = vj
-                fsum[j] += fj
-                xsum[j] += xi
-                phi[e] = speed * xi * vj  # (15), with xi_i (not xi_1) in the first entry
-                e += 1
-        ef = 2 * nd
+            w = (h, 0.0, h)
+        if self._vector:
+            fsum, xsum = self._agents_vector(np.asarray(u, dtype=float), fd, *w)
+        else:
+            fsum, xsum = self._agents_scalar(ul, fd, *w)
+        w_prev, w_cur, _ = w
+        pfs = self._prev_fsum
         for j in range(d):
-            cum[ef] += (prev_trap[ef] + fsum[j] * w_cur) * w_prev
-            prev_trap[ef] = fsum[j]
-            ef += 1
+            cum[2 * nd + j] += (pfs[j] + fsum[j] * w_cur) * w_prev
+        self._prev_fsum = fsum
         base = 9 * n
         out[base:base + d] = thc[:d]
         out[base + 3] = thc[d]
@@ -395,10 +369,97 @@ class CLController:
             self._candidate(t, cum, ring[(self._k - self._n_win) % len(ring)], thc)
         c = self.config
         self.cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
-        self._update_estimates(xsum)
+        if self._vector:
+            self._update_agents_vector()
+            self._out_arr[9 * n:] = out[9 * n:]  # the agents' part is written in place
+        else:
+            self._update_agents_scalar()
+            self._out_arr[:] = out
+        self._update_payload(xsum)
         self._k += 1
-        self._out_arr[:] = out
         return self._out_arr
+
+    def _agents_scalar(self, ul: list, fd: list, w_prev: float, w_cur: float, w_rect: float):
+        """The agents' part of a step, one pass over the flat lists: control law (12) and outputs,
+        the samples and window integrals CH, CY, Phi_i (15). Returns sum_i f_i and sum_i xi_i."""
+        n, d = self.n, self.d
+        nd = n * d
+        li = self._n_int
+        th, out, cum = self._th, self._out, self._cum
+        phi, prev_rect, prev_fm, prev_ym = self._phi, self._prev_rect, self._prev_fm, self._prev_ym
+        grav, negK, inv_m, neg_inv_m, mg = self._grav_l, self._negK, self._inv_m, self._neg_inv_m, self._mg
+        sqrt = math.sqrt
+        vd = ul[0:d]
+        fsum = [0.0] * d
+        xsum = [0.0] * d
+        e = 0  # flat index i d + j
+        for i in range(n):
+            b = 3 + 9 * i
+            v = ul[b + 3:b + 3 + d]
+            f = ul[b + 6:b + 6 + d]
+            s2 = 0.0
+            for x in v:
+                s2 += x * x
+            speed = sqrt(s2)
+            nK, im, nim = negK[i], inv_m[i], neg_inv_m[i]
+            o = 9 * i
+            for j in range(d):
+                vj = v[j]
+                xi = vj - vd[j]  # xi_i = x_i' - v^d
+                yv = speed * vj  # Y_i = ||x_i'|| x_i'
+                tj = th[e]
+                F = nK * xi + fd[j] + mg[e] + tj * yv  # (12)
+                out[o] = F
+                out[o + 3] = tj
+                out[o + 6] = fd[j]
+                o += 1
+                fj = f[j]
+                a = fj * nim
+                y = yv * im
+                cum[e] = (cum[e] + (prev_fm[e] + a * w_cur) * w_prev) + w_rect * prev_rect[e]
+                cum[nd + e] += (prev_ym[e] + y * w_cur) * w_prev
+                prev_rect[e] = F * im - grav[j]
+                prev_fm[e] = a
+                prev_ym[e] = y
+                cum[li + e] = vj
+                fsum[j] += fj
+                xsum[j] += xi
+                phi[e] = speed * xi * vj  # (15), with xi_i (not xi_1) in the first entry
+                e += 1
+        return fsum, xsum
+
+    def _agents_vector(self, u: np.ndarray, fd: list, w_prev: float, w_cur: float, w_rect: float):
+        """``_agents_scalar`` on (N, d) arrays: the same operations in the same order, so the same bits."""
+        n, d = self.n, self.d
+        nd = n * d
+        li = self._n_int
+        cum = self._cum
+        agents = u[3:3 + 9 * n].reshape(n, 3, 3)
+        v = agents[:, 1, :d]
+        f = agents[:, 2, :d]
+        s2 = v[:, 0] * v[:, 0]
+        for j in range(1, d):
+            s2 = s2 + v[:, j] * v[:, j]
+        speed = np.sqrt(s2)[:, None]
+        xi = v - u[0:d]  # xi_i = x_i' - v^d
+        yv = speed * v  # Y_i = ||x_i'|| x_i'
+        th = self._th
+        F = self._negK * xi + np.array(fd) + self._mg + th * yv  # (12)
+        out = self._out_arr[:9 * n].reshape(n, 3, 3)
+        out[:, 0, :d] = F
+        out[:, 1, :d] = th
+        out[:, 2, :d] = fd
+        a = f * self._neg_inv_m
+        y = yv * self._inv_m
+        ch = (np.array(cum[0:nd]).reshape(n, d) + (self._prev_fm + a * w_cur) * w_prev) + w_rect * self._prev_rect
+        cy = np.array(cum[nd:2 * nd]).reshape(n, d) + (self._prev_ym + y * w_cur) * w_prev
+        cum[0:nd] = ch.ravel().tolist()
+        cum[nd:2 * nd] = cy.ravel().tolist()
+        cum[li:li + nd] = v.ravel().tolist()
+        self._prev_rect = F * self._inv_m - self.grav
+        self._prev_fm, self._prev_ym = a, y
+        self._phi = speed * xi * v  # (15)
+        return np.add.reduce(f, axis=0).tolist(), np.add.reduce(xi, axis=0).tolist()  # sequential over agents
 
     def _start(self, h: float) -> None:
         c = self.config
@@ -596,9 +657,12 @@ class CLController:
         """Terms of (19), (20) that change only with the stacks, as flat lists."""
         c = self.config
         rate = (c.k_agent / (1.0 + c.alpha_agent * self.lambda_max))[:, None] * self.sum_GG
-        self._gi_rate = (self._c1_agent * rate).ravel().tolist()
-        self._kh_GR = (self._kh_agent * self.sum_GR).ravel().tolist()
-        self._kh_GG = (self._kh_agent * self.sum_GG).ravel().tolist()
+        self._gi_rate = self._c1_agent * rate
+        self._kh_GR = self._kh_agent * self.sum_GR
+        self._kh_GG = self._kh_agent * self.sum_GG
+        if not self._vector:
+            self._gi_rate, self._kh_GR, self._kh_GG = (x.ravel().tolist() for x in (self._gi_rate, self._kh_GR,
+                                                                                    self._kh_GG))
 
     def _cache_payload_rates(self) -> None:
         c = self.config
@@ -608,23 +672,15 @@ class CLController:
         self._kh_GcPc = self._kh_payload * self.sum_GcPc
         self._kh_GcGc = self._kh_payload * self.sum_GcGc
 
-    def _update_estimates(self, xsum: list) -> None:
-        """Integrate (14), (19), (20) and (22), (24), (25) over [t, t + h].
-
-        ``xsum`` is sum_i xi_i; this step's Phi_i (eq. 15) is in ``_phi``.
-        """
-        floor = self._gamma_floor
-        active = self.cl_active
+    # Estimator update: integrate (14), (19), (20) and (22), (24), (25) over [t, t + h].
+    # d(Gamma^-1)/dt = -beta Gamma^-1 + k script-G / (1 + alpha ||script-G||)  (20), integrated
+    # exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max (NaN kept).
+    # theta_hat by (14) + (19), linearly implicit so that the stiff CL term cannot overshoot:
+    #   Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
+    def _update_agents_scalar(self) -> None:
+        floor, e, hmu = self._gamma_floor, self._e_agent, self._hmu_agent
         th, gi_l, phi = self._th, self._gi, self._phi
-        hmu = self._hmu_agent
-
-        # Agents. d(Gamma^-1)/dt = -beta Gamma^-1 + k script-G / (1 + alpha ||script-G||)  (20),
-        # integrated exactly with script-G held over the step; Gamma^-1 floored at 1/gamma_max
-        # (written so that a NaN is kept, not floored away).
-        e = self._e_agent
-        if active:
-            # (14) + (19), linearly implicit in theta_hat so the stiff CL term cannot overshoot:
-            # Gamma^-1 (theta+ - theta) = -h mu Phi + h k (sum G R - script-G theta+)
+        if self.cl_active:
             rate, khGR, khGG = self._gi_rate, self._kh_GR, self._kh_GG
             for q in range(len(th)):
                 gi = gi_l[q] * e + rate[q]
@@ -640,6 +696,23 @@ class CLController:
                 gi_l[q] = gi
                 th[q] = th[q] - hmu * phi[q] / gi
 
+    def _update_agents_vector(self) -> None:
+        """``_update_agents_scalar`` on (N, d) arrays (the same bits)."""
+        hmu = self._hmu_agent
+        gi = self._gi * self._e_agent
+        if self.cl_active:
+            gi += self._gi_rate
+            np.maximum(gi, self._gamma_floor, out=gi)
+            self._th = (gi * self._th - hmu * self._phi + self._kh_GR) / (gi + self._kh_GG)
+        else:
+            np.maximum(gi, self._gamma_floor, out=gi)
+            self._th = self._th - hmu * self._phi / gi
+        self._gi = gi
+
+    def _update_payload(self, xsum: list) -> None:
+        """(22), (24), (25); ``xsum`` is sum_i xi_i."""
+        floor = self._gamma_floor
+        active = self.cl_active
         # Payload, the same in matrix form: (22), (24), (25).
         e = self._e_payload
         gic = self.gamma_inv_c * e
@@ -672,14 +745,14 @@ class CLController:
     # this list covers every attribute of a stepped controller, so a new piece of
     # state cannot be left out of a saved state.
     STATE_ATTRIBUTES = (
-        "m", "K", "_th", "theta_c_hat", "_gi", "gamma_inv_c", "_gic_lower", "grav", "_grav_l", "_negK_l", "_inv_m_l",
-        "_neg_inv_m_l", "_mg_l",
+        "_vector", "m", "K", "_th", "theta_c_hat", "_gi", "gamma_inv_c", "_gic_lower", "grav", "_grav_l", "_negK",
+        "_inv_m", "_neg_inv_m", "_mg",
         "stack_G", "stack_R", "stack_count", "stack_changed_at", "sum_GG", "sum_GR", "lambda_min", "lambda_max",
         "stack_Gc", "stack_Pc", "stack_count_c", "stack_changed_at_c", "sum_GcGc", "sum_GcPc",
         "lambda_min_c", "lambda_max_c", "_row_len", "_ring", "_n_win", "_k", "_h", "_cum",
         "cl_active", "_out", "_out_arr", "_phi", "_lam_out",
         # window-integral samples (step)
-        "_n_int", "_prev_rect", "_prev_trap", "_trapezoid",
+        "_n_int", "_prev_rect", "_prev_fm", "_prev_ym", "_prev_fsum", "_trapezoid",
         # screens and per-change caches (_candidate, _cache_*_rates) and step-size constants (_start)
         "_agents_filling", "_j_star", "_min_g2", "_v_min_c", "_sum_minus_GG_c", "_min_q_c", "_gamma_floor",
         "_e_agent", "_e_payload", "_c1_agent", "_c1_payload", "_kh_agent", "_kh_payload", "_hmu_agent",
