@@ -8,7 +8,10 @@ share a module in ``sys.modules``.
 Value references: inputs first, then outputs, then parameters. All Real values
 live in one numpy array indexed by value reference; ``get_real`` and
 ``set_real`` are overridden to index it in bulk (pythonfmu's per-variable
-getters are slow).
+getters are slow). Inside a host, the instance hands that array to the status
+shim (the FMU's binary, ``status_shim.c``), which then does fmi2SetReal of
+inputs and fmi2GetReal of inputs and outputs in C on it, without calling
+Python; so the array is written in place, never replaced.
 
 Errors (docs/decisions.md, "FMI conventions"): a bad parameter, a bad step size
 or a non-finite input is logged with status fmi2Error naming the variable, and
@@ -23,6 +26,9 @@ array, the integer parameters and the controller's whole internal state), so
 fmi2GetFMUstate / fmi2SetFMUstate and the serialisation functions cover the
 history stacks, Gamma, the window-integral buffers and the timers.
 """
+import _ctypes
+import ctypes
+import os
 import sys
 
 import numpy as np
@@ -39,6 +45,36 @@ ENTRY_GLOBALS = []
 N_AGENTS = @N_AGENTS@
 COOPCL_VERSION = "@VERSION@"
 STATE_FORMAT = "coopcl-fmu-state-1"
+MODEL_IDENTIFIER = "@MODEL_NAME@"
+
+
+def _attach_to_shim(resources, real, n_in, n_out):
+    """Give the status shim this instance's value array (its fast path); True if it took it.
+
+    The shim is this FMU's binary, already loaded by the host, at resources/../binaries/linux64/.
+    It attaches the array to the instance it is instantiating (or resetting) on this thread. Nothing
+    is attached when the shim is not loaded (pythonfmu's builder, another binary): every fmi2GetReal
+    and fmi2SetReal then comes to ``get_real`` / ``set_real``, as before.
+    """
+    if not sys.platform.startswith("linux") or not resources:
+        return False
+    path = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64", MODEL_IDENTIFIER + ".so")
+    try:
+        lib = ctypes.CDLL(path, mode=os.RTLD_NOW | os.RTLD_NOLOAD)  # only if loaded: never a second copy
+    except OSError:
+        return False
+    try:
+        attach = lib.coopcl_shim_attach
+    except AttributeError:
+        attach = None
+    try:
+        if attach is None or real.dtype != np.float64 or not real.flags.c_contiguous or len(real) < n_in + n_out:
+            return False
+        attach.restype = ctypes.c_int
+        attach.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t]
+        return attach(real.ctypes.data, n_in, n_out) == 1
+    finally:
+        _ctypes.dlclose(lib._handle)  # the host's reference keeps it loaded; ours must not outlive it
 
 
 class CoopclController(Fmi2Slave):
@@ -92,9 +128,13 @@ class CoopclController(Fmi2Slave):
             self.register_variable(var, nested=False)
             self._param_vr.append((vr, kind, path))
         self.controller = None
+        # Last: from here on the shim reads and writes self._real directly (it must never be replaced).
+        self._shim_attached = (kwargs.get("logger") is not None
+                               and _attach_to_shim(self.resources, self._real, self.n_in, self.n_out))
 
-    # Bulk access to the Real array: the fast path. A bad value reference is an fmi2Error, not an
-    # exception (pythonfmu would make that fmi2Fatal and free the Python object behind the instance).
+    # Bulk access to the Real array (the shim's C fast path covers inputs and outputs when attached). A bad
+    # value reference is an fmi2Error, not an exception (pythonfmu would make that fmi2Fatal and free the
+    # Python object behind the instance).
     def get_real(self, vrs):
         try:
             return self._real[vrs].tolist()
@@ -213,7 +253,7 @@ class CoopclController(Fmi2Slave):
         except Exception as exc:  # a damaged state: say so, keep the instance as it was
             self._error_message(f"fmi2SetFMUstate: cannot restore the controller: {type(exc).__name__}: {exc}")
             return
-        self._real[:] = state["real"]
+        self._real[:] = state["real"]  # in place: the shim holds this array's address
         self._ints = {int(vr): int(v) for vr, v in state["ints"]}
         self._error = state["error"]
         self.controller = controller

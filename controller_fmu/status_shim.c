@@ -15,7 +15,21 @@
  * The text goes to the host as the format string with no arguments and every
  * '%' doubled.
  *
- * It changes nothing else: values, states and timing are pythonfmu's.
+ * Fast path. pythonfmu's fmi2SetReal and fmi2GetReal build Python lists and call
+ * into the interpreter (~3-4 us each). The slave keeps every Real in one numpy
+ * array indexed by value reference (inputs, then outputs, then parameters) and
+ * hands its address to this library while it is being created
+ * (coopcl_shim_attach, called from the slave's __init__ inside fmi2Instantiate
+ * or fmi2Reset). Then an fmi2SetReal whose value references are all inputs,
+ * and an fmi2GetReal whose value references are all inputs or outputs, are done
+ * here on that memory, without Python. Every other call (a parameter, an
+ * output being set, an unknown value reference, an instance that did not
+ * attach) goes to pythonfmu unchanged, with the same checks and errors. The
+ * array is the slave's for its whole life (state restore copies into it); the
+ * pointer is dropped before fmi2Reset re-creates the slave and after any call
+ * that returned fmi2Fatal (pythonfmu then releases the slave).
+ *
+ * Otherwise it changes nothing: values, states and timing are pythonfmu's.
  * Built by controller_fmu/build.py with the system C compiler (Linux only).
  */
 #define _GNU_SOURCE
@@ -62,9 +76,15 @@ typedef struct {
     size_t n_categories;
     char** categories;
     int error_logged;  /* set by the logger during the current call */
+    double* data;      /* the slave's value array (coopcl_shim_attach), or NULL: all through pythonfmu */
+    size_t n_in;       /* value references [0, n_in) are inputs */
+    size_t n_io;       /* [n_in, n_io) are outputs */
 } Shim;
 
-/* Every FMI function that takes an instance and returns a status:
+/* The instance whose slave is being created on this thread (inside fmi2Instantiate or fmi2Reset). */
+static __thread Shim* attaching;
+
+/* Every other FMI function that takes an instance and returns a status:
  * X(name, parameters, arguments passed on). */
 #define FMI2_FORWARDED(X) \
     X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean a, fmi2Real b, fmi2Real d, fmi2Boolean e, fmi2Real f), \
@@ -72,15 +92,11 @@ typedef struct {
     X(fmi2EnterInitializationMode, (fmi2Component c), (s->inner)) \
     X(fmi2ExitInitializationMode, (fmi2Component c), (s->inner)) \
     X(fmi2Terminate, (fmi2Component c), (s->inner)) \
-    X(fmi2Reset, (fmi2Component c), (s->inner)) \
-    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (s->inner, vr, n, v)) \
     X(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), \
       (s->inner, vr, n, v)) \
     X(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), \
       (s->inner, vr, n, v)) \
     X(fmi2GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]), \
-      (s->inner, vr, n, v)) \
-    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), \
       (s->inner, vr, n, v)) \
     X(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), \
       (s->inner, vr, n, v)) \
@@ -110,8 +126,16 @@ typedef struct {
     X(fmi2GetBooleanStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean* v), (s->inner, k, v)) \
     X(fmi2GetStringStatus, (fmi2Component c, const fmi2StatusKind k, fmi2String* v), (s->inner, k, v))
 
+/* Forwarded too, but written out below: the fast path, and attaching around fmi2Reset. */
+#define FMI2_OWN(X) \
+    X(fmi2Reset, (fmi2Component c), (s->inner)) \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (s->inner, vr, n, v)) \
+    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), \
+      (s->inner, vr, n, v))
+
 #define DECLARE(name, params, args) typedef fmi2Status (*name##_t) params; static name##_t p_##name;
 FMI2_FORWARDED(DECLARE)
+FMI2_OWN(DECLARE)
 typedef fmi2Component (*fmi2Instantiate_t)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                            const fmi2CallbackFunctions*, fmi2Boolean, fmi2Boolean);
 typedef void (*fmi2FreeInstance_t)(fmi2Component);
@@ -144,6 +168,7 @@ __attribute__((constructor)) static void load_inner(void)
     }
 #define LOOKUP(name, params, args) p_##name = (name##_t)dlsym(inner_lib, #name);
     FMI2_FORWARDED(LOOKUP)
+    FMI2_OWN(LOOKUP)
     LOOKUP(fmi2Instantiate, , )
     LOOKUP(fmi2FreeInstance, , )
     if (p_fmi2Instantiate == NULL || p_fmi2FreeInstance == NULL || p_fmi2DoStep == NULL) {
@@ -203,6 +228,7 @@ static fmi2Status finish(Shim* s, fmi2Status status)
 {
     if (s->error_logged && status < fmi2Error) status = fmi2Error;
     s->error_logged = 0;
+    if (status == fmi2Fatal) s->data = NULL;  /* pythonfmu has released the slave, and its array */
     return status;
 }
 
@@ -236,7 +262,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     s->mine.componentEnvironment = s;
     s->host_logging = loggingOn;
     /* pythonfmu drops every message when its logging is off: keep it on, filter here. */
+    Shim* outer = attaching;
+    attaching = s;  /* the slave's __init__ attaches its value array to this instance */
     s->inner = p_fmi2Instantiate(name, type, guid, resources, &s->mine, visible, 1);
+    attaching = outer;
     s->error_logged = 0;
     if (s->inner == NULL) {
         free(s);
@@ -249,6 +278,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
 {
     Shim* s = (Shim*)c;
     if (s == NULL) return;
+    s->data = NULL;
     p_fmi2FreeInstance(s->inner);
     clear_categories(s);
     free(s);
@@ -280,3 +310,64 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, si
         return finish(s, p_##name args); \
     }
 FMI2_FORWARDED(DEFINE)
+
+/* Called by the slave's __init__ (through ctypes) with its value array: n_in inputs, then n_out outputs,
+ * then the parameters. Attaches it to the instance being instantiated or reset on this thread, once.
+ * Returns 1 if attached, 0 if there is no such instance (the slave runs in pythonfmu's builder, say). */
+EXPORT int coopcl_shim_attach(double* data, size_t n_in, size_t n_out)
+{
+    Shim* s = attaching;
+    if (s == NULL || data == NULL) return 0;
+    attaching = NULL;
+    s->data = data;
+    s->n_in = n_in;
+    s->n_io = n_in + n_out;
+    return 1;
+}
+
+/* 1 if every value reference is below `end` (and the arrays exist). */
+static int all_below(const fmi2ValueReference vr[], size_t n, const void* values, size_t end)
+{
+    if (n > 0 && (vr == NULL || values == NULL)) return 0;
+    for (size_t i = 0; i < n; ++i) {
+        if (vr[i] >= end) return 0;
+    }
+    return 1;
+}
+
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[])
+{
+    Shim* s = (Shim*)c;
+    if (s == NULL || p_fmi2SetReal == NULL) return fmi2Error;
+    if (s->data != NULL && all_below(vr, n, v, s->n_in)) {  /* inputs only: what the slave's set_real does */
+        for (size_t i = 0; i < n; ++i) s->data[vr[i]] = v[i];
+        return fmi2OK;
+    }
+    s->error_logged = 0;
+    return finish(s, p_fmi2SetReal(s->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[])
+{
+    Shim* s = (Shim*)c;
+    if (s == NULL || p_fmi2GetReal == NULL) return fmi2Error;
+    if (s->data != NULL && all_below(vr, n, v, s->n_io)) {  /* inputs and outputs: as the slave's get_real */
+        for (size_t i = 0; i < n; ++i) v[i] = s->data[vr[i]];
+        return fmi2OK;
+    }
+    s->error_logged = 0;
+    return finish(s, p_fmi2GetReal(s->inner, vr, n, v));
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    Shim* s = (Shim*)c;
+    if (s == NULL || p_fmi2Reset == NULL) return fmi2Error;
+    s->data = NULL;  /* pythonfmu releases the slave and creates a new one, which attaches its own array */
+    s->error_logged = 0;
+    Shim* outer = attaching;
+    attaching = s;
+    fmi2Status status = p_fmi2Reset(s->inner);
+    attaching = outer;
+    return finish(s, status);
+}

@@ -1,5 +1,6 @@
 """The controller FMU as a product (issue 5): self-describing, stateful, replayable in other
 masters, several instances per process, and fmi2Error (never a silent NaN) for bad calls."""
+import contextlib
 import ctypes
 import csv
 import json
@@ -397,6 +398,199 @@ def test_bad_parameter_is_fmi2_error_naming_it(fmu2, name, value, why):
     status, step, messages = _init_status(fmu2, **{name: value})
     assert (status, step) == (FMI2_ERROR, FMI2_ERROR)
     assert len(messages) == 2 and all(st == FMI2_ERROR and f"invalid parameter {name}: " in m for st, m in messages)
+
+
+# ------------------------------------------------------------------ the status shim's fast path
+
+def _slave_class(fmu_path):
+    """The slave class in this process's sys.modules (pythonfmu runs it on our interpreter)."""
+    import sys
+    import zipfile
+
+    with zipfile.ZipFile(fmu_path) as z:
+        entry = z.read("resources/slavemodule.txt").decode().strip()
+    return sys.modules[entry.replace("coopcl_clctrl_", "coopcl_clslave_")].CoopclController
+
+
+@contextlib.contextmanager
+def _python_calls(fmu_path):
+    """Count the calls that reach the slave's get_real / set_real (i.e. went through pythonfmu)."""
+    cls = _slave_class(fmu_path)
+    calls = {"get_real": 0, "set_real": 0}
+    original = {name: cls.__dict__[name] for name in calls}
+
+    def counting(name):
+        def method(self, *args):
+            calls[name] += 1
+            return original[name](self, *args)
+        return method
+
+    for name in calls:
+        setattr(cls, name, counting(name))
+    try:
+        yield calls
+    finally:
+        for name, method in original.items():
+            setattr(cls, name, method)
+
+
+def _set(ctl, vrs, values):
+    vrs, values = list(vrs), list(values)
+    f = ctl.fmu._functions["fmi2SetReal"]
+    return f(ctl._comp, (ctypes.c_uint * len(vrs))(*vrs), len(vrs), (ctypes.c_double * len(vrs))(*values))
+
+
+def _get(ctl, vrs):
+    vrs = list(vrs)
+    out = (ctypes.c_double * len(vrs))()
+    status = ctl.fmu._functions["fmi2GetReal"](ctl._comp, (ctypes.c_uint * len(vrs))(*vrs), len(vrs), out)
+    return status, np.array(out[:])
+
+
+def _vrs(fmu_path):
+    from fmpy import read_model_description
+
+    return {v.name: v.valueReference for v in read_model_description(str(fmu_path)).modelVariables}
+
+
+def test_fast_path_sets_and_gets_inputs_and_outputs_in_c(fmu2):
+    """Inputs set and read back, outputs read, all without a Python call, bit for bit (odd doubles too);
+    the values are the slave's own: its doStep sees them, and they equal the in-process core's."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        n_in, n_out = ctl._n_in, ctl._n_out
+        odd = np.array([-0.0, 5e-324, -1.5e308, np.pi, 1 / 3, -7.25, 2.0 ** -1074 * 3] * 10)[:n_in]
+        with _python_calls(fmu2) as calls:
+            assert _set(ctl, range(n_in), odd) == 0
+            status, back = _get(ctl, range(n_in))
+            assert status == 0 and back.tobytes() == odd.tobytes()
+            # Any order, repeats, a subset, and zero values; the last of a repeated vr wins.
+            assert _set(ctl, [5, 2, 5], [1.0, 2.0, 3.0]) == 0 and _set(ctl, [], []) == 0
+            assert _get(ctl, [5, 2, 0])[1].tolist() == [3.0, 2.0, odd[0]]
+            status, y = _raw(ctl, 0.0, H, excited_inputs(2, 0.0))  # set inputs, doStep, get outputs
+            both = _get(ctl, list(range(n_in + n_out)))[1]
+        assert calls == {"get_real": 0, "set_real": 0}
+        core = CLController(ControllerConfig(n_agents=2))
+        assert status == 0 and y.tobytes() == core.step(0.0, H, excited_inputs(2, 0.0)).tobytes()
+        assert both.tobytes() == np.concatenate([excited_inputs(2, 0.0), y]).tobytes()
+    finally:
+        ctl.close()
+
+
+def test_everything_else_still_goes_through_the_slave(fmu2):
+    """Parameters (read, and set after initialisation), outputs being set, unknown value references and
+    mixed calls take pythonfmu's path, with the same fmi2Error and message; nothing is half-written."""
+    by_name = _vrs(fmu2)
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        u = excited_inputs(2, 0.0)
+        assert _set(ctl, range(ctl._n_in), u) == 0
+        K, Fx = by_name["agent[1].K"], by_name["agent[1].F.x"]
+        with _python_calls(fmu2) as calls:
+            status, values = _get(ctl, [K, 0])  # a parameter and an input
+            assert status == 0 and values.tolist() == [ControllerConfig(n_agents=2).K[0], u[0]]
+            assert _set(ctl, [0, K], [9.0, 1.0]) == FMI2_ERROR  # an input and a fixed parameter
+            assert ctl.messages[-1] == "fmi2SetReal: agent[1].K is a fixed parameter: set it before " \
+                                       "fmi2ExitInitializationMode"
+            assert _set(ctl, [1, Fx], [9.0, 1.0]) == FMI2_ERROR
+            assert ctl.messages[-1] == "fmi2SetReal: agent[1].F.x is an output"
+            assert _set(ctl, [2, 100000], [9.0, 1.0]) == FMI2_ERROR
+            status, _ = _get(ctl, [3, 100000])
+            assert status == FMI2_ERROR and ctl.messages[-1] == "fmi2GetReal: no variable with value reference 100000"
+        assert calls == {"get_real": 2, "set_real": 3}
+        status, back = _get(ctl, range(ctl._n_in))
+        assert status == 0 and back.tobytes() == u.tobytes()  # no rejected call wrote an input
+        assert _get(ctl, [K])[1].tolist() == [ControllerConfig(n_agents=2).K[0]]  # not 1.0
+    finally:
+        ctl.close()
+
+
+def test_parameters_before_initialisation_still_reach_the_slave(fmu2):
+    """A Real parameter set before fmi2ExitInitializationMode configures the controller (pythonfmu's path)."""
+    cfg = ControllerConfig(n_agents=2, agent_mass=[1.0, 0.5], K=[120.0, 90.0])
+    ctl = FmuController(fmu2, cfg)
+    core = CLController(cfg)
+    try:
+        for k in range(50):
+            u = excited_inputs(2, k * H)
+            assert ctl.step(k * H, H, u).tobytes() == core.step(k * H, H, u).tobytes()
+    finally:
+        ctl.close()
+
+
+def test_two_instances_have_their_own_arrays(fmu2):
+    a = FmuController(fmu2, ControllerConfig(n_agents=2), "a")
+    b = FmuController(fmu2, ControllerConfig(n_agents=2), "b")
+    try:
+        n = a._n_in
+        assert _set(a, range(n), np.arange(n) + 1.0) == 0
+        assert _set(b, range(n), -np.arange(n) - 1.0) == 0
+        assert _get(a, range(n))[1].tolist() == (np.arange(n) + 1.0).tolist()
+        assert _get(b, range(n))[1].tolist() == (-np.arange(n) - 1.0).tolist()
+        ya = _raw(a, 0.0, H, excited_inputs(2, 0.0))[1]
+        assert _get(b, range(n))[1].tolist() == (-np.arange(n) - 1.0).tolist()  # a's step left b alone
+        assert _get(b, a._vr_out)[1].tolist() == [0.0] * a._n_out and np.any(ya != 0.0)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_state_restore_and_reset_keep_the_fast_path_on_the_slaves_values(fmu2):
+    """fmi2SetFMUstate copies into the attached array (the restored inputs and outputs are what C reads,
+    and the next step is the saved one's); fmi2Reset makes a new slave, which attaches its own array."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    try:
+        _run(ctl, 2, 0, 1500)
+        saved_io = _get(ctl, list(range(ctl._n_in + ctl._n_out)))[1]
+        state = ctl.fmu.getFMUstate()
+        first = _run(ctl, 2, 1500, 1600)
+        with _python_calls(fmu2) as calls:
+            ctl.fmu.setFMUstate(state)
+            assert _get(ctl, list(range(ctl._n_in + ctl._n_out)))[1].tobytes() == saved_io.tobytes()
+            second = _run(ctl, 2, 1500, 1600)
+        assert second.tobytes() == first.tobytes() and calls == {"get_real": 0, "set_real": 0}
+        ctl.fmu.freeFMUstate(state)
+        assert ctl.fmu._functions["fmi2Reset"](ctl._comp) == 0
+        with _python_calls(fmu2) as calls:
+            assert _get(ctl, list(range(ctl._n_in + ctl._n_out)))[1].tolist() == [0.0] * (ctl._n_in + ctl._n_out)
+            ctl.fmu.setupExperiment(startTime=0.0)
+            ctl.fmu.enterInitializationMode()
+            ctl.fmu.exitInitializationMode()
+            again = _run(ctl, 2, 0, 100)
+        assert calls == {"get_real": 0, "set_real": 0}
+        core = CLController(ControllerConfig(n_agents=2))
+        assert again.tobytes() == _run(core, 2, 0, 100).tobytes()
+    finally:
+        ctl.close()
+
+
+def test_pythonfmus_own_binary_gives_the_same_values_without_the_fast_path(fmu2):
+    """The slave under pythonfmu's library alone (no shim to attach to, as in any other binary): every
+    get and set goes to the slave's Python methods, and the outputs are the same bits."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu2))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu2)), modelIdentifier="pythonfmu-export",
+                    instanceName="bare")
+    ins = list(range(3 + 18 + 3))
+    outs = list(range(len(ins), len(ins) + CLController(ControllerConfig(n_agents=2)).n_outputs))
+    core = CLController(ControllerConfig(n_agents=2))
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        with _python_calls(fmu2) as calls:
+            for k in range(20):
+                u = excited_inputs(2, k * H)
+                fmu.setReal(ins, u.tolist())
+                fmu.doStep(k * H, H)
+                assert np.array(fmu.getReal(outs)).tobytes() == core.step(k * H, H, u).tobytes()
+        assert calls == {"get_real": 20, "set_real": 20}
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()
 
 
 # ------------------------------------------------------------------ other masters
