@@ -3,7 +3,8 @@
 Both expose ``step(t, h, u) -> y`` on the FMU's input/output vectors
 (``controller_fmu.core.signal_names``), so the master loop does not know which
 one it drives. The FMU path makes one bulk fmi2SetReal, one fmi2DoStep and one
-fmi2GetReal per step, on ctypes buffers made once.
+fmi2GetReal per step, on ctypes buffers made once, through ctypes function
+pointers called with arguments made once (no per-call argument conversion).
 """
 from __future__ import annotations
 
@@ -120,6 +121,23 @@ class FmuController:
         self._np_in = np.ctypeslib.as_array(self._buf_in)
         self._np_out = np.ctypeslib.as_array(self._buf_out)
         self._n_in, self._n_out = len(ins), len(outs)
+        # The hot path. fmpy's raw functions have argtypes, and converting four arguments costs as much as the
+        # call itself (~4 k instructions of ~9 k per call): these are the same C functions behind prototypes
+        # without argtypes, called with ctypes objects made here (t and h are written into two c_double).
+        # Status checks as before.
+        raw = ctypes.CFUNCTYPE(ctypes.c_int)  # fmi2Status; argument types come from the ctypes objects passed
+
+        def address(fn):
+            return ctypes.cast(fn, ctypes.c_void_p).value
+
+        comp = ctypes.c_void_p(self._comp)
+        self._t, self._h = ctypes.c_double(0.0), ctypes.c_double(0.0)
+        self._fast_set = raw(address(self._set_real))
+        self._fast_step = raw(address(self._do_step))
+        self._fast_get = raw(address(self._get_real))
+        self._set_args = (comp, self._vr_in, ctypes.c_size_t(self._n_in), self._buf_in)
+        self._step_args = (comp, self._t, self._h, ctypes.c_int(1))  # noSetFMUStatePriorToCurrentPoint
+        self._get_args = (comp, self._vr_out, ctypes.c_size_t(self._n_out), self._buf_out)
 
     def _last_message(self) -> str:
         """The FMU's own explanation: pythonfmu's generic wrapper text only when there is nothing else."""
@@ -129,16 +147,23 @@ class FmuController:
         return self.messages[-1] if self.messages else "no message from the FMU"
 
     def step(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
-        self._np_in[:] = u
-        if self._set_real(self._comp, self._vr_in, self._n_in, self._buf_in) > 1:
+        self._np_in[...] = u
+        if self._fast_set(*self._set_args) > 1:
             raise ControllerError(f"fmi2SetReal failed at t={t!r}: {self._last_message()}")
-        if self._do_step(self._comp, t, h, 1) > 1:
+        self._t.value = t
+        self._h.value = h
+        if self._fast_step(*self._step_args) > 1:
             raise ControllerError(f"fmi2DoStep failed at t={t!r}: {self._last_message()}")
-        if self._get_real(self._comp, self._vr_out, self._n_out, self._buf_out) > 1:
+        if self._fast_get(*self._get_args) > 1:
             raise ControllerError(f"fmi2GetReal failed at t={t!r}: {self._last_message()}")
         return self._np_out
 
+    def _closed(self, *args):
+        raise ControllerError(f"{self.path}: the FMU instance is closed")
+
     def close(self) -> None:
+        # The raw pointers outlive the instance and fmpy's library handle: a step after close must not call them.
+        self._fast_set = self._fast_step = self._fast_get = self._closed
         if getattr(self, "_alive", False):
             self._alive = False
             try:
