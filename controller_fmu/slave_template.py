@@ -100,6 +100,8 @@ class CoopclController(Fmi2Slave):
         self.n_in, self.n_out = len(self.inputs), len(self.outputs)
         self.table = core.parameter_table(N_AGENTS)
         self._real = np.zeros(self.n_in + self.n_out + len(self.table))
+        self._u = self._real[:self.n_in]  # views, made once: what do_step reads and writes
+        self._y = self._real[self.n_in:self.n_in + self.n_out]
         self._ints = {}
         self._param_vr = []
         self._error = None  # why this instance cannot step (a bad parameter), or None
@@ -219,11 +221,11 @@ class CoopclController(Fmi2Slave):
             self._error_message(f"doStep at t={current_time!r}: cannot step: {self._error}")
             return False
         try:
-            y = self.controller.step(current_time, step_size, self._real[:self.n_in])
+            y = self.controller.step(current_time, step_size, self._u)
         except Exception as exc:  # ConfigError (step size) or ValueError (non-finite input), by name
             self._error_message(f"doStep at t={current_time!r}: {exc}")
             return False
-        self._real[self.n_in:self.n_in + self.n_out] = y
+        self._y[...] = y
         return True
 
     # FMU state: everything, as plain data (see core.CLController.get_state).
