@@ -124,8 +124,10 @@ class FmuController:
         # The hot path. fmpy's raw functions have argtypes, and converting four arguments costs as much as the
         # call itself (~4 k instructions of ~9 k per call): these are the same C functions behind prototypes
         # without argtypes, called with ctypes objects made here (t and h are written into two c_double).
-        # Status checks as before.
-        raw = ctypes.CFUNCTYPE(ctypes.c_int)  # fmi2Status; argument types come from the ctypes objects passed
+        # PYFUNCTYPE keeps the GIL across the call: the FMU (pythonfmu) takes it again at once to run the
+        # slave, so releasing it only hands it to any other thread between the two (and costs ~0.4 k
+        # instructions per call); the shim's fast path needs no GIL either way. Status checks as before.
+        raw = ctypes.PYFUNCTYPE(ctypes.c_int)  # fmi2Status; argument types come from the ctypes objects passed
 
         def address(fn):
             return ctypes.cast(fn, ctypes.c_void_p).value

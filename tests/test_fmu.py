@@ -72,3 +72,12 @@ def test_fmu_runs_in_fmpy_simulate(fmu2):
     assert res["agent[1].F.z"][0] == 0.0
     np.testing.assert_allclose(res["agent[1].F.z"][1:], 0.75 * 9.81, rtol=1e-15)
     assert np.all(res["cl_active"] == 0.0)
+
+
+def test_fmu_step_after_close_is_an_error_not_a_crash(fmu2):
+    """FmuController calls the FMI functions through raw pointers: once the instance is freed they are gone."""
+    ctl = FmuController(fmu2, ControllerConfig(n_agents=2))
+    ctl.step(0.0, 1e-3, np.zeros(3 + 18 + 3))
+    ctl.close()
+    with pytest.raises(ControllerError, match="closed"):
+        ctl.step(1e-3, 1e-3, np.zeros(3 + 18 + 3))
