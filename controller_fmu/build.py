@@ -12,8 +12,10 @@ pythonfmu with their versions.
 
 On Linux the FMU's binary is coopcl's status shim (``status_shim.c``, compiled
 here with the system C compiler, ``$CC`` or ``cc``) in front of pythonfmu's
-library, so that an error the slave logs comes back as fmi2Error (see
-docs/decisions.md, "FMI conventions"). The Windows binary is pythonfmu's own.
+library, so that an error the slave logs comes back as fmi2Error, and so that
+fmi2SetReal of inputs and fmi2GetReal of inputs and outputs are done in C on the
+slave's value array (see docs/decisions.md, "FMI conventions"). The Windows
+binary is pythonfmu's own.
 """
 from __future__ import annotations
 
