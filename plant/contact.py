@@ -23,6 +23,33 @@ def contact_force(model: str, stiffness: float, z: np.ndarray) -> np.ndarray:
     raise ValueError(f"unknown contact model {model!r}")
 
 
+def contact_forces_xyz(model: str, stiffness: float):
+    """``forces(zs) -> fs``: :func:`contact_force` of a list of deflections, each a tuple
+    ``(zx, zy, zz)`` of Python floats, as a list of tuples ``(fx, fy, fz)``.
+
+    The same IEEE operations in the same order as :func:`contact_force`, so the results
+    are bit-identical (numpy's sum over three elements adds them left to right); without
+    numpy's fixed cost per call, which dominates for a few agents.
+    """
+    if model == "linear":
+        k = float(stiffness)
+
+        def linear(zs: list) -> list:
+            return [(k * zx, k * zy, k * zz) for zx, zy, zz in zs]
+        return linear
+    if model == "quartic":
+        b4 = 4.0 * float(stiffness)
+
+        def quartic(zs: list) -> list:
+            out = []
+            for zx, zy, zz in zs:
+                c = b4 * (zx * zx + zy * zy + zz * zz)  # (4b |z|^2) z, grouped as contact_force does
+                out.append((c * zx, c * zy, c * zz))
+            return out
+        return quartic
+    raise ValueError(f"unknown contact model {model!r}")
+
+
 def contact_potential(model: str, stiffness: float, z: np.ndarray) -> np.ndarray:
     """P(z), J, for deflections z of shape (..., 3)."""
     r2 = np.sum(z * z, axis=-1)

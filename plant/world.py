@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import functools
+import math
 import os
 
 import numpy as np
@@ -60,7 +61,7 @@ pybullet = _import_pybullet()
 # watchdog's max_speed is the bound a run is held to.
 MAX_VELOCITY = 1e6
 
-from .contact import contact_force, deflection_for_force
+from .contact import contact_forces_xyz, deflection_for_force
 
 
 @dataclass
@@ -85,7 +86,8 @@ class PyBulletWorld:
     its bodies (``self.bodies``, ``self.payload``), their lifecycle, and the sensor view.
 
     A plant provides ``n``, ``pos`` and ``vel`` (rows: agents, then the payload),
-    ``contact_forces()``, ``deflections()`` and ``advance(F)``.
+    ``contact_forces()``, ``deflections()`` and ``advance(F)``; it may override
+    ``sensor_values`` with a faster equivalent.
     """
 
     def close(self) -> None:
@@ -115,6 +117,13 @@ class PyBulletWorld:
             "payload_vel": self.vel[self.n].copy(),
         }
 
+    def sensor_values(self) -> list[float]:
+        """The measurements as one flat list of 9 N + 3 floats: per agent x_i, xdot_i, f_i, then xdot_c
+        (what :meth:`measure` returns, for a caller that packs them into its own buffer)."""
+        n = self.n
+        rows = np.concatenate([self.pos[:n], self.vel[:n], self.contact_forces()], axis=1)
+        return rows.ravel().tolist() + self.vel[n].tolist()
+
     def truth(self) -> dict[str, np.ndarray]:
         return {
             "payload_pos": self.pos[self.n].copy(),
@@ -123,7 +132,16 @@ class PyBulletWorld:
 
 
 class PointMassPlant(PyBulletWorld):
-    """Point agents and a translating payload in a private PyBullet DIRECT client."""
+    """Point agents and a translating payload in a private PyBullet DIRECT client.
+
+    The per-step arithmetic (deflections, springs, drag, the payload's resultant) is done in
+    Python floats on the tuples PyBullet returns: for a few agents numpy's fixed cost per call
+    (about 0.5-1 us, a dozen calls per physics step) was more than the physics itself. Every
+    value is the same IEEE operation, in the same order, as the numpy expression it replaced
+    (quoted in the comments), so the trajectories are bit-identical. ``pos``, ``vel``,
+    ``deflections()`` and ``contact_forces()`` are numpy arrays built on first use after each
+    state, which the master does only at its log rows.
+    """
 
     def __init__(self, cfg: PlantConfig):
         self.cfg = cfg
@@ -133,7 +151,6 @@ class PointMassPlant(PyBulletWorld):
         self.C = np.asarray(cfg.drag, dtype=float).reshape(self.n, 3)
         self.F_d = np.asarray(cfg.disturbance, dtype=float).reshape(3)
         self.planar = cfg.dimension == 2
-        self._mask = np.array([1.0, 1.0, 0.0]) if self.planar else np.ones(3)
         g = 0.0 if self.planar else cfg.gravity
         self.client = pybullet.connect(pybullet.DIRECT)
         pb = self._pb = _Client(self.client)
@@ -150,10 +167,25 @@ class PointMassPlant(PyBulletWorld):
         self.payload = self._body(cfg.payload_mass, x_c0)
         self.agents = [self._body(float(self.m[i]), x0[i]) for i in range(self.n)]
         self.bodies = [*self.agents, self.payload]
+        # The constants of the per-step arithmetic, as Python floats.
+        self._rl = [tuple(r) for r in self.r.tolist()]
+        self._Cl = [tuple(c) for c in self.C.tolist()]
+        self._F_dl = tuple(self.F_d.tolist())
+        self._springs = contact_forces_xyz(cfg.contact_model, cfg.stiffness)
         self.wind = np.zeros(3)  # air velocity, m/s: drag acts on the velocity relative to it
-        self.pos = np.zeros((self.n + 1, 3))  # rows: agents, then payload
-        self.vel = np.zeros((self.n + 1, 3))
         self._read()
+
+    @property
+    def wind(self) -> np.ndarray:
+        """Air velocity (3,), m/s: drag acts on the velocity relative to it. Assign to change it."""
+        return np.array(self._wind)
+
+    @wind.setter
+    def wind(self, value) -> None:
+        self._wind = tuple(float(w) for w in np.asarray(value, dtype=float).reshape(3))
+        # v - (+0.0) is v for every double (-0.0 and NaN included), so still air can skip the
+        # subtraction; -0.0 (what a gust's 0.0 * velocity leaves) cannot: -0.0 - (-0.0) = +0.0.
+        self._calm = all(w == 0.0 and math.copysign(1.0, w) > 0.0 for w in self._wind)
 
     def _body(self, mass: float, position: np.ndarray) -> int:
         pb = self._pb
@@ -164,49 +196,94 @@ class PointMassPlant(PyBulletWorld):
 
     # ---------------------------------------------------------------- state
     def _read(self) -> None:
-        """Read every body's state, then the deflections and contact forces it implies (once per state)."""
+        """Read every body's state, then the deflections and contact forces it implies (once per state).
+
+        ``_pos``, ``_vel``: a tuple per body (agents, then the payload), as PyBullet returns them;
+        ``_zl``, ``_fl``: a tuple per agent.
+        """
         bodies = self.bodies
         get_pos, get_vel = self._pb.getBasePositionAndOrientation, self._pb.getBaseVelocity
-        self.pos[:] = [get_pos(b)[0] for b in bodies]
-        self.vel[:] = [get_vel(b)[0] for b in bodies]
-        z = self.pos[:self.n] - (self.pos[self.n] + self.r)
-        if self.planar:
-            z *= self._mask
-        self._z = z
-        self._f = contact_force(self.cfg.contact_model, self.cfg.stiffness, z)
+        self._pos = pos = [get_pos(b)[0] for b in bodies]
+        self._vel = [get_vel(b)[0] for b in bodies]
+        xc, yc, zc = pos[-1]
+        # z_i = x_i - (x_c + r_i) (eq. 3); zip stops at the last agent
+        zl = [(x - (xc + rx), y - (yc + ry), z - (zc + rz)) for (x, y, z), (rx, ry, rz) in zip(pos, self._rl)]
+        if self.planar:  # z *= (1, 1, 0)
+            zl = [(x, y, z * 0.0) for x, y, z in zl]
+        self._zl = zl
+        self._fl = self._springs(zl)  # eq. (4)
+        self._np = {}  # the numpy views of this state, built on demand
+
+    def _array(self, key: str, rows: list) -> np.ndarray:
+        a = self._np.get(key)
+        if a is None:
+            a = self._np[key] = np.array(rows, dtype=float).reshape(len(rows), 3)
+            a.flags.writeable = False
+        return a
+
+    @property
+    def pos(self) -> np.ndarray:
+        """Positions (N + 1, 3), m: agents, then the payload. Read-only."""
+        return self._array("pos", self._pos)
+
+    @property
+    def vel(self) -> np.ndarray:
+        """Velocities (N + 1, 3), m/s: agents, then the payload. Read-only."""
+        return self._array("vel", self._vel)
 
     def deflections(self) -> np.ndarray:
         """z_i = x_i - (x_c + r_i), (N, 3) (eq. 3), at the current state. Read-only."""
-        return self._z
+        return self._array("z", self._zl)
 
     def contact_forces(self) -> np.ndarray:
         """f_i = grad P(z_i), (N, 3): force of agent i on the payload (eq. 4), at the current state. Read-only."""
-        return self._f
+        return self._array("f", self._fl)
+
+    def sensor_values(self) -> list[float]:
+        """The measurements as one flat list of 9 N + 3 floats: per agent x_i, xdot_i, f_i, then xdot_c."""
+        s = []
+        for p, v, f in zip(self._pos, self._vel, self._fl):
+            s += p
+            s += v
+            s += f
+        s += self._vel[-1]
+        return s
 
     # ---------------------------------------------------------------- step
-    def advance(self, F: np.ndarray) -> None:
-        """Hold the commands F (N, 3) over one communication step."""
-        pb = self._pb
+    def advance(self, F) -> None:
+        """Hold the commands F ((N, 3), array or nested lists) over one communication step."""
         n = self.n
-        F = np.asarray(F, dtype=float).reshape(n, 3)
-        if self.planar:
-            F = F * self._mask
-        apply, step = pb.applyExternalForce, pb.stepSimulation
+        if type(F) is not list:
+            F = np.asarray(F, dtype=float)
+            F = (F if F.shape == (n, 3) else F.reshape(n, 3)).tolist()
+        planar = self.planar
+        apply, step = self._pb.applyExternalForce, self._pb.stepSimulation
         wf = pybullet.WORLD_FRAME
+        agents, payload = self.agents, self.payload
+        Cl = self._Cl
+        Fdx, Fdy, Fdz = self._F_dl
+        calm = self._calm
+        wx, wy, wz = self._wind
+        sqrt = math.sqrt
         for _ in range(self.cfg.substeps):
-            f = self._f
-            v = self.vel[:n] - self.wind  # air-relative velocity
-            if self.planar:
-                v *= self._mask
-            drag = self.C * np.sqrt(np.add.reduce(v * v, axis=1, keepdims=True)) * v  # C_i |v| v
-            agent_force = (F - f - drag).tolist()  # eq. (8) less gravity, which PyBullet applies
-            payload_force = f.sum(axis=0) - self.F_d  # eq. (7) less gravity
-            if self.planar:
-                payload_force *= self._mask
-            at = self.pos.tolist()
-            for i, b in enumerate(self.agents):
-                apply(b, -1, agent_force[i], at[i], wf)
-            apply(self.payload, -1, payload_force.tolist(), at[n], wf)
+            pos = self._pos
+            sx = sy = sz = 0.0  # sum_i f_i, from 0.0 as numpy's sum (it matters for -0.0)
+            for b, at, (Fx, Fy, Fz), (fx, fy, fz), (vx, vy, vz), (cx, cy, cz) in zip(
+                    agents, pos, F, self._fl, self._vel, Cl):
+                if not calm:  # air-relative velocity
+                    vx, vy, vz = vx - wx, vy - wy, vz - wz
+                if planar:  # F *= (1, 1, 0), v *= (1, 1, 0)
+                    Fz *= 0.0
+                    vz *= 0.0
+                a = sqrt(vx * vx + vy * vy + vz * vz)  # |v|
+                # eq. (8) less gravity, which PyBullet applies: F - f - C |v| v
+                apply(b, -1, (Fx - fx - cx * a * vx, Fy - fy - cy * a * vy, Fz - fz - cz * a * vz), at, wf)
+                sx += fx
+                sy += fy
+                sz += fz
+            # eq. (7) less gravity: sum_i f_i - F_d
+            sz = (sz - Fdz) * 0.0 if planar else sz - Fdz
+            apply(payload, -1, (sx - Fdx, sy - Fdy, sz), pos[n], wf)
             step()
             self._read()
 
