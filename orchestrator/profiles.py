@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["make_profile", "load_table"]
+__all__ = ["make_profile", "make_profile_xyz", "load_table"]
 
 
 def make_profile(spec: dict):
@@ -17,6 +17,18 @@ def make_profile(spec: dict):
     0 <= t < ``dither_duration`` (a whole number of periods, so it ends at zero):
     a bounded excitation that makes the z drag identifiable (docs/decisions.md).
     """
+    xyz = make_profile_xyz(spec)
+    return lambda t: np.array(xyz(t))
+
+
+def make_profile_xyz(spec: dict):
+    """:func:`make_profile` as a function t -> (vx, vy, vz), a tuple of Python floats.
+
+    What the master evaluates at every step: numpy's cost per call (creating a (3,) array,
+    scalar times array) was most of a v^d evaluation. Each component is the IEEE operation
+    numpy did on that element (e.g. c * target[j] for c * target), so the values are
+    bit-identical; :func:`make_profile` is this with the tuple turned into an array.
+    """
     base = _base_profile(spec)
     A = float(spec.get("dither_amplitude", 0.0))
     if A == 0.0:
@@ -25,52 +37,69 @@ def make_profile(spec: dict):
     t_end = float(spec["dither_duration"])
 
     def dithered(t):
-        v = base(t)
+        vx, vy, vz = base(t)
         if t < t_end:
-            v[2] += A * math.sin(w * t)
-        return v
+            vz += A * math.sin(w * t)
+        return vx, vy, vz
     return dithered
+
+
+def _floats(v) -> tuple[float, float, float]:
+    x, y, z = np.asarray(v, dtype=float).reshape(3).tolist()
+    return x, y, z
 
 
 def _base_profile(spec: dict):
     kind = spec["profile"]
-    target = np.asarray(spec["target"], dtype=float)
     if kind == "constant":
-        return lambda t: target.copy()
+        target = _floats(spec["target"])
+        return lambda t: target
     if kind == "exp_ramp":  # paper, example 1: (1 - e^(-t/T)) target
+        tx, ty, tz = _floats(spec["target"])
         T = float(spec["time_constant"])
-        return lambda t: (1.0 - math.exp(-t / T)) * target
+
+        def exp_ramp(t):
+            c = 1.0 - math.exp(-t / T)
+            return c * tx, c * ty, c * tz
+        return exp_ramp
     if kind == "paper_piecewise":  # paper, eq. (38)
-        return paper_piecewise
+        return _paper_piecewise_xyz
     if kind == "exp_steps":  # a sequence of exponential ramps: at t_i, head for v_i with time constant T
         T = float(spec["time_constant"])
-        steps = [(float(t0), np.asarray(v, dtype=float)) for t0, v in spec["steps"]]
+        steps = [(float(t0), _floats(v)) for t0, v in spec["steps"]]
 
         def exp_steps(t):
-            v = np.zeros(3)
-            for t0, target in steps:
+            vx = vy = vz = 0.0
+            for t0, (gx, gy, gz) in steps:
                 if t < t0:
                     break
-                v = v + (1.0 - math.exp(-(t - t0) / T)) * (target - v)
-            return v
+                c = 1.0 - math.exp(-(t - t0) / T)  # v + c (target - v)
+                vx, vy, vz = vx + c * (gx - vx), vy + c * (gy - vy), vz + c * (gz - vz)
+            return vx, vy, vz
         return exp_steps
     if kind == "table":
         t_tab, v_tab = load_table(Path(spec["table"]))
+        cols = [np.ascontiguousarray(v_tab[:, j]) for j in range(3)]
+
         def table(t):
-            return np.array([np.interp(t, t_tab, v_tab[:, j]) for j in range(3)])
+            return tuple(float(np.interp(t, t_tab, c)) for c in cols)
         return table
     raise ValueError(f"unknown profile {kind!r}")
 
 
+def _paper_piecewise_xyz(t: float) -> tuple[float, float, float]:
+    if t <= 5.0:
+        return t, 0.4 * t, 0.0
+    if t <= 10.0:
+        return 5.0, 2.0, 0.0
+    if t <= 15.0:
+        return -t + 15.0, -0.4 * t + 6.0, 0.0
+    return 0.0, 0.0, 0.0
+
+
 def paper_piecewise(t: float) -> np.ndarray:
     """Eq. (38)."""
-    if t <= 5.0:
-        return np.array([t, 0.4 * t, 0.0])
-    if t <= 10.0:
-        return np.array([5.0, 2.0, 0.0])
-    if t <= 15.0:
-        return np.array([-t + 15.0, -0.4 * t + 6.0, 0.0])
-    return np.zeros(3)
+    return np.array(_paper_piecewise_xyz(t), dtype=float)
 
 
 def load_table(path: Path) -> tuple[np.ndarray, np.ndarray]:
