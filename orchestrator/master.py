@@ -18,6 +18,7 @@ import math
 import os
 import platform
 import signal
+import struct
 import sys
 import time
 import warnings
@@ -31,7 +32,7 @@ from plant.world import PlantConfig, PointMassPlant
 
 from .controllers import ControllerError, FmuController, InProcessController, sha256_file
 from .logger import CsvLog
-from .profiles import make_profile
+from .profiles import make_profile_xyz
 from .scenario import dumps_toml
 from .summary import summarise
 
@@ -143,13 +144,18 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     else:
         ctrl = InProcessController(cfg)
     plant = make_plant(scn)
-    vd_of = make_profile(scn["desired_velocity"])
+    vd_of = make_profile_xyz(scn["desired_velocity"])  # Python floats: see the loop
 
     faults = _Faults(scn, n)
     wd = scn["watchdog"]
     n_in = 3 + 9 * n
+    # The controller's inputs, v^d then the plant's sensor_values() (per agent x_i, xdot_i, f_i,
+    # then xdot_c: the FMU's input order), written with one struct.pack_into per step, which
+    # costs about half of a numpy assignment from a list.
     u = np.zeros(n_in + 3)
-    a = u[3:n_in].reshape(n, 3, 3)  # the agents' measurements, a view into u
+    pack_u = struct.Struct(f"={n_in + 3}d").pack_into
+    sensor_values = plant.sensor_values
+    F_at = range(0, 9 * n, 9)  # where F_i starts in the outputs (F_i, C_hat_i, f_d_hat_i per agent)
     columns = log_columns(n, scn["plant"]["vehicle"])
     row = np.zeros(len(columns))
     log = CsvLog(out_dir / "log.csv", columns)
@@ -158,6 +164,8 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     o_truth = o_out + n_out
     o_extra = o_truth + 3 + 3 * n
     extras = getattr(plant, "extras", None)  # the quadrotor's attitudes, rotor speeds, thrust, saturation
+    faults_active, noisy, saturating = faults.active, faults.noisy, faults.max_force is not None
+    total = np.add.reduce  # what y.sum() calls, without the method's Python wrapper
     status, message = "completed", ""
     t_stop = None
     bar = _progress(steps, scn["name"]) if progress else None
@@ -181,27 +189,25 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 status, t_stop = "interrupted", t
                 message = f"interrupted by signal {signal.Signals(interrupted['sig']).name} at t = {t:.6g} s"
                 break
-            if faults.active:
+            if faults_active:
                 faults.before_step(t, plant)
-            u[0:3] = vd_of(t)
-            a[:, 0] = plant.pos[:n]
-            a[:, 1] = plant.vel[:n]
-            a[:, 2] = plant.contact_forces()
-            u[n_in:] = plant.vel[n]
+            pack_u(u, 0, *vd_of(t), *sensor_values())
+            log_row = k % log_every == 0
             # Bounds at every log row (so the last row logged precedes the stop); a non-finite
             # state in between is refused by the controller, which names the signal.
-            cause = _watchdog(t, u, plant, wd) if k % log_every == 0 else ""
-            if cause:
-                status, t_stop, message = "diverged", t, cause
-                break
-            if faults.noisy:
+            if log_row:
+                cause = _watchdog(t, u, plant, wd)
+                if cause:
+                    status, t_stop, message = "diverged", t, cause
+                    break
+            if noisy:
                 faults.add_noise(u, n_in)
             try:
                 y = ctrl.step(t, h, u)
             except ControllerError as exc:
                 status, t_stop, message = "diverged", t, f"controller failed: {exc}"
                 break
-            if k % log_every == 0:
+            if log_row:
                 row[0] = t
                 row[1:o_out] = u
                 row[o_out:o_truth] = y
@@ -210,13 +216,14 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 if extras is not None:
                     row[o_extra:] = extras()
                 log.append(row)
-            if not math.isfinite(y.sum()):  # one reduction: NaN and inf propagate
+            if not math.isfinite(total(y)):  # one reduction: NaN and inf propagate
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
                 break
             if k < steps:
-                F = y[:9 * n].reshape(n, 3, 3)[:, 0]
-                if faults.max_force is not None:
-                    F = faults.saturate(t, F)
+                y_list = y.tolist()
+                F = [y_list[j:j + 3] for j in F_at]
+                if saturating:
+                    F = faults.saturate(t, np.array(F))
                 plant.advance(F)
             if bar is not None and k % 1000 == 0:
                 bar.update(min(1000, steps - bar.n))
