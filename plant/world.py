@@ -56,6 +56,10 @@ def _import_pybullet():
 
 pybullet = _import_pybullet()
 
+# The calls of a physics step, taking the client id as their last positional argument.
+_get_pos, _get_vel = pybullet.getBasePositionAndOrientation, pybullet.getBaseVelocity
+_apply_force, _step = pybullet.applyExternalForce, pybullet.stepSimulation
+
 # PyBullet clamps every velocity coordinate of a body at 100 (m/s, rad/s) unless told
 # otherwise: an unmodelled limit, like its default damping. Lifted far out of reach; the
 # watchdog's max_speed is the bound a run is held to.
@@ -201,10 +205,11 @@ class PointMassPlant(PyBulletWorld):
         ``_pos``, ``_vel``: a tuple per body (agents, then the payload), as PyBullet returns them;
         ``_zl``, ``_fl``: a tuple per agent.
         """
-        bodies = self.bodies
-        get_pos, get_vel = self._pb.getBasePositionAndOrientation, self._pb.getBaseVelocity
-        self._pos = pos = [get_pos(b)[0] for b in bodies]
-        self._vel = [get_vel(b)[0] for b in bodies]
+        bodies, c = self.bodies, self.client
+        # The client id positionally, not through _Client's keyword: ~0.1 us less per call, and
+        # these are ten calls per physics step at N = 2.
+        self._pos = pos = [_get_pos(b, c)[0] for b in bodies]
+        self._vel = [_get_vel(b, c)[0] for b in bodies]
         xc, yc, zc = pos[-1]
         # z_i = x_i - (x_c + r_i) (eq. 3); zip stops at the last agent
         zl = [(x - (xc + rx), y - (yc + ry), z - (zc + rz)) for (x, y, z), (rx, ry, rz) in zip(pos, self._rl)]
@@ -212,32 +217,39 @@ class PointMassPlant(PyBulletWorld):
             zl = [(x, y, z * 0.0) for x, y, z in zl]
         self._zl = zl
         self._fl = self._springs(zl)  # eq. (4)
-        self._np = {}  # the numpy views of this state, built on demand
+        self._pos_np = self._vel_np = self._z_np = self._f_np = None  # numpy copies, built on demand
 
-    def _array(self, key: str, rows: list) -> np.ndarray:
-        a = self._np.get(key)
-        if a is None:
-            a = self._np[key] = np.array(rows, dtype=float).reshape(len(rows), 3)
-            a.flags.writeable = False
-        return a
-
+    # The numpy copies of the current state. Each is built on first use after a physics step (the
+    # master asks for them at its log rows only), and is shared by every caller until the next step.
     @property
     def pos(self) -> np.ndarray:
         """Positions (N + 1, 3), m: agents, then the payload. Read-only."""
-        return self._array("pos", self._pos)
+        a = self._pos_np
+        if a is None:
+            a = self._pos_np = np.array(self._pos)
+        return a
 
     @property
     def vel(self) -> np.ndarray:
         """Velocities (N + 1, 3), m/s: agents, then the payload. Read-only."""
-        return self._array("vel", self._vel)
+        a = self._vel_np
+        if a is None:
+            a = self._vel_np = np.array(self._vel)
+        return a
 
     def deflections(self) -> np.ndarray:
         """z_i = x_i - (x_c + r_i), (N, 3) (eq. 3), at the current state. Read-only."""
-        return self._array("z", self._zl)
+        a = self._z_np
+        if a is None:
+            a = self._z_np = np.array(self._zl)
+        return a
 
     def contact_forces(self) -> np.ndarray:
         """f_i = grad P(z_i), (N, 3): force of agent i on the payload (eq. 4), at the current state. Read-only."""
-        return self._array("f", self._fl)
+        a = self._f_np
+        if a is None:
+            a = self._f_np = np.array(self._fl)
+        return a
 
     def sensor_values(self) -> list[float]:
         """The measurements as one flat list of 9 N + 3 floats: per agent x_i, xdot_i, f_i, then xdot_c."""
@@ -255,9 +267,12 @@ class PointMassPlant(PyBulletWorld):
         n = self.n
         if type(F) is not list:
             F = np.asarray(F, dtype=float)
-            F = (F if F.shape == (n, 3) else F.reshape(n, 3)).tolist()
+            if F.shape != (n, 3):
+                F = F.reshape(n, 3)
+            F = F.tolist()
         planar = self.planar
-        apply, step = self._pb.applyExternalForce, self._pb.stepSimulation
+        c = self.client  # positionally, as in _read
+        apply, step = _apply_force, _step
         wf = pybullet.WORLD_FRAME
         agents, payload = self.agents, self.payload
         Cl = self._Cl
@@ -277,14 +292,14 @@ class PointMassPlant(PyBulletWorld):
                     vz *= 0.0
                 a = sqrt(vx * vx + vy * vy + vz * vz)  # |v|
                 # eq. (8) less gravity, which PyBullet applies: F - f - C |v| v
-                apply(b, -1, (Fx - fx - cx * a * vx, Fy - fy - cy * a * vy, Fz - fz - cz * a * vz), at, wf)
+                apply(b, -1, (Fx - fx - cx * a * vx, Fy - fy - cy * a * vy, Fz - fz - cz * a * vz), at, wf, c)
                 sx += fx
                 sy += fy
                 sz += fz
             # eq. (7) less gravity: sum_i f_i - F_d
             sz = (sz - Fdz) * 0.0 if planar else sz - Fdz
-            apply(payload, -1, (sx - Fdx, sy - Fdy, sz), pos[n], wf)
-            step()
+            apply(payload, -1, (sx - Fdx, sy - Fdy, sz), pos[n], wf, c)
+            step(c)
             self._read()
 
 
