@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import operator
 import os
 import platform
 import signal
@@ -155,7 +156,10 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     u = np.zeros(n_in + 3)
     pack_u = struct.Struct(f"={n_in + 3}d").pack_into
     sensor_values = plant.sensor_values
-    F_at = range(0, 9 * n, 9)  # where F_i starts in the outputs (F_i, C_hat_i, f_d_hat_i per agent)
+    # F_i out of the outputs (per agent F_i, C_hat_i, f_d_hat_i first) as lists, in one C call
+    # (itemgetter of a single item would return it bare, not in a tuple)
+    take_F = operator.itemgetter(*[slice(j, j + 3) for j in range(0, 9 * n, 9)]) if n > 1 else \
+        (lambda y_list: (y_list[0:3],))
     columns = log_columns(n, scn["plant"]["vehicle"])
     row = np.zeros(len(columns))
     log = CsvLog(out_dir / "log.csv", columns)
@@ -220,8 +224,7 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
                 break
             if k < steps:
-                y_list = y.tolist()
-                F = [y_list[j:j + 3] for j in F_at]
+                F = take_F(y.tolist())
                 if saturating:
                     F = faults.saturate(t, np.array(F))
                 plant.advance(F)
@@ -259,19 +262,21 @@ def _watchdog(t: float, u: np.ndarray, plant, wd: dict) -> str:
     """Why the run must stop now, or ''. Checks the true state, before any sensor noise."""
     if not math.isfinite(u.sum() + plant.pos.sum()):  # u holds velocities and forces; pos the rest
         return f"plant state became non-finite at t = {t:.6g} s"
-    z = plant.deflections()
-    z2 = np.add.reduce(z * z, axis=1)
-    if z2.max() > wd["max_deflection"] ** 2:
-        i = int(np.argmax(z2))
+    # Squared norms in Python floats: the row sums numpy did (x*x + y*y + z*z, left to right), at a
+    # fraction of the cost for a few rows. No NaN can get here (the sums above were finite), so
+    # max() is numpy's max and index() its argmax (the first).
+    z2 = [x * x + y * y + z * z for x, y, z in plant.deflections().tolist()]
+    z2_max = max(z2)
+    if z2_max > wd["max_deflection"] ** 2:
+        i = z2.index(z2_max)
         return (f"contact deflection of agent {i + 1} reached {math.sqrt(z2[i]):.4g} m > watchdog.max_deflection = "
                 f"{wd['max_deflection']:g} m at t = {t:.6g} s")
-    v = plant.vel
-    v2 = np.add.reduce(v * v, axis=1)
-    if v2.max() > wd["max_speed"] ** 2:
-        j = int(np.argmax(v2))
-        speed = np.sqrt(v2)
+    v2 = [x * x + y * y + z * z for x, y, z in plant.vel.tolist()]
+    v2_max = max(v2)
+    if v2_max > wd["max_speed"] ** 2:
+        j = v2.index(v2_max)
         who = "payload" if j == plant.n else f"agent {j + 1}"
-        return (f"speed of the {who} reached {speed[j]:.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
+        return (f"speed of the {who} reached {math.sqrt(v2[j]):.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
                 f"at t = {t:.6g} s")
     return ""
 

@@ -263,9 +263,9 @@ class PointMassPlant(PyBulletWorld):
 
     # ---------------------------------------------------------------- step
     def advance(self, F) -> None:
-        """Hold the commands F ((N, 3), array or nested lists) over one communication step."""
+        """Hold the commands F ((N, 3): an array, or a list or tuple of N rows) over one communication step."""
         n = self.n
-        if type(F) is not list:
+        if type(F) is not list and type(F) is not tuple:
             F = np.asarray(F, dtype=float)
             if F.shape != (n, 3):
                 F = F.reshape(n, 3)

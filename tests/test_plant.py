@@ -90,3 +90,88 @@ def test_pybullet_velocity_clamp_is_lifted():
     np.testing.assert_allclose(lin, [150.0, -120.0, 0.0], rtol=1e-9)
     np.testing.assert_allclose(ang, [0.0, 0.0, 130.0], rtol=1e-9)
     plant.close()
+
+
+class _NumpyReference(PointMassPlant):
+    """The plant's step as it was written with numpy on (N, 3) arrays: the float path must match it bit for bit."""
+
+    def advance(self, F):
+        import pybullet
+        from plant.contact import contact_force
+
+        n = self.n
+        mask = np.array([1.0, 1.0, 0.0]) if self.planar else np.ones(3)
+        F = np.asarray(F, dtype=float).reshape(n, 3)
+        if self.planar:
+            F = F * mask
+        for _ in range(self.cfg.substeps):
+            pos, vel = self.pos, self.vel
+            z = pos[:n] - (pos[n] + self.r)
+            if self.planar:
+                z *= mask
+            f = contact_force(self.cfg.contact_model, self.cfg.stiffness, z)
+            np.testing.assert_array_equal(f, self.contact_forces())
+            np.testing.assert_array_equal(z, self.deflections())
+            v = vel[:n] - self.wind
+            if self.planar:
+                v *= mask
+            drag = self.C * np.sqrt(np.add.reduce(v * v, axis=1, keepdims=True)) * v
+            agent_force = (F - f - drag).tolist()
+            payload_force = f.sum(axis=0) - self.F_d
+            if self.planar:
+                payload_force *= mask
+            at = pos.tolist()
+            for i, b in enumerate(self.agents):
+                self._pb.applyExternalForce(b, -1, agent_force[i], at[i], pybullet.WORLD_FRAME)
+            self._pb.applyExternalForce(self.payload, -1, payload_force.tolist(), at[n], pybullet.WORLD_FRAME)
+            self._pb.stepSimulation()
+            self._read()
+
+
+def _bits(a):
+    return np.asarray(a, dtype=float).view(np.int64)  # compares -0.0 and 0.0 as different
+
+
+@pytest.mark.parametrize("model,k,dimension,substeps,wind", [
+    ("linear", 2.5e4, 3, 1, (0.0, 0.0, 0.0)),
+    ("linear", 2.5e4, 3, 3, (1.5, -0.5, 0.25)),
+    ("linear", 2.5e4, 3, 1, (-0.0, -0.0, -0.0)),  # what a gust leaves: v - (-0.0) is not v for v = -0.0
+    ("linear", 2.5e4, 2, 1, (0.7, 0.2, 0.0)),
+    ("quartic", 3e9, 3, 2, (0.0, 0.0, 0.0)),
+    ("quartic", 3e9, 2, 1, (0.0, 0.0, 0.0)),
+])
+def test_float_step_is_bit_identical_to_the_numpy_formulas(model, k, dimension, substeps, wind):
+    n = 3
+    attach = np.array([[0.15 * np.cos(a), 0.15 * np.sin(a), 0.0] for a in 2 * np.pi * np.arange(n) / n])
+    cfg = dict(agent_mass=np.full(n, 0.75), attach=attach, drag=np.array([[0.2, 0.3, 0.1]] * n), payload_mass=1.5,
+               disturbance=np.array([6.7, 2.7, 0.3]), payload_position=np.array([0.0, 0.0, 1.0]),
+               contact_model=model, stiffness=k, dimension=dimension, substeps=substeps)
+    fast, ref = PointMassPlant(PlantConfig(**cfg)), _NumpyReference(PlantConfig(**cfg))
+    rng = np.random.default_rng(3)
+    for p in (fast, ref):
+        p.wind = np.array(wind)
+    for step in range(300):
+        F = rng.normal(scale=5.0, size=(n, 3)) + [0.0, 0.0, 0.75 * 9.81 + 1.5 * 9.81 / n]
+        if step % 50 == 0:
+            F[0, 2] = -0.0
+        fast.advance(F if step % 2 else F.tolist())  # arrays and lists alike
+        ref.advance(F)
+        for a, b in ((fast.pos, ref.pos), (fast.vel, ref.vel), (fast.contact_forces(), ref.contact_forces()),
+                     (fast.deflections(), ref.deflections())):
+            np.testing.assert_array_equal(_bits(a), _bits(b))
+    assert np.abs(fast.vel).max() > 0.01  # it moved
+    np.testing.assert_array_equal(fast.wind, wind)
+    fast.close()
+    ref.close()
+
+
+def test_sensor_values_are_measure_flattened():
+    plant = make(n=2, drag=0.2)
+    plant.advance(np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 9.0]]))
+    m = plant.measure()
+    expect = np.concatenate([np.concatenate([m["pos"], m["vel"], m["f"]], axis=1).ravel(), m["payload_vel"]])
+    np.testing.assert_array_equal(plant.sensor_values(), expect)
+    from plant.world import PyBulletWorld
+
+    np.testing.assert_array_equal(PyBulletWorld.sensor_values(plant), expect)  # the generic one (quadrotor)
+    plant.close()

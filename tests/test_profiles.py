@@ -62,3 +62,52 @@ def test_dither_is_bounded_and_ends_at_zero():
     assert f(0.5)[2] == pytest.approx(0.2)
     assert f(2.0)[2] == 0.0 and f(2.5)[2] == 0.0
     np.testing.assert_array_equal(f(1.0)[:2], [5.0, 2.0])
+
+
+def test_float_profiles_are_bit_identical_to_the_numpy_formulas():
+    """make_profile_xyz (what the master evaluates each step) against the numpy expressions it replaced."""
+    from orchestrator.profiles import make_profile_xyz
+
+    target = np.array([5.0, 2.0, -0.3])
+    steps = [[0.0, [1.0, 0.5, 0.0]], [2.0, [-3.0, 4.0, 0.2]], [5.5, [0.0, 0.0, 0.0]]]
+
+    def ramp(t):
+        return (1.0 - math.exp(-t / 0.7)) * target
+
+    def exp_steps(t):
+        v = np.zeros(3)
+        for t0, g in steps:
+            if t < t0:
+                break
+            v = v + (1.0 - math.exp(-(t - t0) / 0.7)) * (np.array(g) - v)
+        return v
+
+    def piecewise(t):
+        if t <= 5.0:
+            return np.array([t, 0.4 * t, 0.0])
+        if t <= 10.0:
+            return np.array([5.0, 2.0, 0.0])
+        if t <= 15.0:
+            return np.array([-t + 15.0, -0.4 * t + 6.0, 0.0])
+        return np.zeros(3)
+
+    def dithered(t):
+        v = ramp(t)
+        if t < 2.0:
+            v[2] += 0.2 * math.sin(2.0 * math.pi * 0.5 * t)
+        return v
+
+    cases = [(spec(profile="exp_ramp", target=list(target), time_constant=0.7), ramp),
+             (spec(profile="exp_steps", steps=steps, time_constant=0.7), exp_steps),
+             (spec(profile="paper_piecewise"), piecewise),
+             (spec(profile="constant", target=list(target)), lambda t: target.copy()),
+             (spec(profile="exp_ramp", target=list(target), time_constant=0.7, dither_amplitude=0.2,
+                   dither_frequency=0.5, dither_duration=2.0), dithered)]
+    for s, reference in cases:
+        xyz, arr = make_profile_xyz(s), make_profile(s)
+        for k in range(0, 20001, 7):
+            t = k * 1e-3
+            v = xyz(t)
+            assert type(v) is tuple and all(type(c) is float for c in v)
+            np.testing.assert_array_equal(np.array(v).view(np.int64), reference(t).view(np.int64))
+            np.testing.assert_array_equal(arr(t), reference(t))
