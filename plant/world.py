@@ -139,8 +139,9 @@ class PointMassPlant(PyBulletWorld):
     """Point agents and a translating payload in a private PyBullet DIRECT client.
 
     The per-step arithmetic (deflections, springs, drag, the payload's resultant) is done in
-    Python floats on the tuples PyBullet returns: for a few agents numpy's fixed cost per call
-    (about 0.5-1 us, a dozen calls per physics step) was more than the physics itself. Every
+    Python floats on the tuples PyBullet returns: numpy's fixed cost per call (about 0.5-1 us,
+    a dozen calls and conversions per physics step) made the N = 2 step 22 us against 9.6 us
+    for PyBullet's own calls, and lists beat it up to N = 32 too (measured). Every
     value is the same IEEE operation, in the same order, as the numpy expression it replaced
     (quoted in the comments), so the trajectories are bit-identical. ``pos``, ``vel``,
     ``deflections()`` and ``contact_forces()`` are numpy arrays built on first use after each
