@@ -15,9 +15,11 @@ from __future__ import annotations
 import copy
 import json
 import math
+import operator
 import os
 import platform
 import signal
+import struct
 import sys
 import time
 import warnings
@@ -31,7 +33,7 @@ from plant.world import PlantConfig, PointMassPlant
 
 from .controllers import ControllerError, FmuController, InProcessController, sha256_file
 from .logger import CsvLog
-from .profiles import make_profile
+from .profiles import make_profile_xyz
 from .scenario import dumps_toml
 from .summary import summarise
 
@@ -143,13 +145,21 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     else:
         ctrl = InProcessController(cfg)
     plant = make_plant(scn)
-    vd_of = make_profile(scn["desired_velocity"])
+    vd_of = make_profile_xyz(scn["desired_velocity"])  # Python floats: see the loop
 
     faults = _Faults(scn, n)
     wd = scn["watchdog"]
     n_in = 3 + 9 * n
+    # The controller's inputs, v^d then the plant's sensor_values() (per agent x_i, xdot_i, f_i,
+    # then xdot_c: the FMU's input order), written with one struct.pack_into per step, which
+    # costs about half of a numpy assignment from a list.
     u = np.zeros(n_in + 3)
-    a = u[3:n_in].reshape(n, 3, 3)  # the agents' measurements, a view into u
+    pack_u = struct.Struct(f"={n_in + 3}d").pack_into
+    sensor_values = plant.sensor_values
+    # F_i out of the outputs (per agent F_i, C_hat_i, f_d_hat_i first) as lists, in one C call
+    # (itemgetter of a single item would return it bare, not in a tuple)
+    take_F = operator.itemgetter(*[slice(j, j + 3) for j in range(0, 9 * n, 9)]) if n > 1 else \
+        (lambda y_list: (y_list[0:3],))
     columns = log_columns(n, scn["plant"]["vehicle"])
     row = np.zeros(len(columns))
     log = CsvLog(out_dir / "log.csv", columns)
@@ -158,6 +168,8 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
     o_truth = o_out + n_out
     o_extra = o_truth + 3 + 3 * n
     extras = getattr(plant, "extras", None)  # the quadrotor's attitudes, rotor speeds, thrust, saturation
+    faults_active, noisy, saturating = faults.active, faults.noisy, faults.max_force is not None
+    total = np.add.reduce  # what y.sum() calls, without the method's Python wrapper
     status, message = "completed", ""
     t_stop = None
     bar = _progress(steps, scn["name"]) if progress else None
@@ -181,27 +193,25 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 status, t_stop = "interrupted", t
                 message = f"interrupted by signal {signal.Signals(interrupted['sig']).name} at t = {t:.6g} s"
                 break
-            if faults.active:
+            if faults_active:
                 faults.before_step(t, plant)
-            u[0:3] = vd_of(t)
-            a[:, 0] = plant.pos[:n]
-            a[:, 1] = plant.vel[:n]
-            a[:, 2] = plant.contact_forces()
-            u[n_in:] = plant.vel[n]
+            pack_u(u, 0, *vd_of(t), *sensor_values())
+            log_row = k % log_every == 0
             # Bounds at every log row (so the last row logged precedes the stop); a non-finite
             # state in between is refused by the controller, which names the signal.
-            cause = _watchdog(t, u, plant, wd) if k % log_every == 0 else ""
-            if cause:
-                status, t_stop, message = "diverged", t, cause
-                break
-            if faults.noisy:
+            if log_row:
+                cause = _watchdog(t, u, plant, wd)
+                if cause:
+                    status, t_stop, message = "diverged", t, cause
+                    break
+            if noisy:
                 faults.add_noise(u, n_in)
             try:
                 y = ctrl.step(t, h, u)
             except ControllerError as exc:
                 status, t_stop, message = "diverged", t, f"controller failed: {exc}"
                 break
-            if k % log_every == 0:
+            if log_row:
                 row[0] = t
                 row[1:o_out] = u
                 row[o_out:o_truth] = y
@@ -210,13 +220,13 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
                 if extras is not None:
                     row[o_extra:] = extras()
                 log.append(row)
-            if not math.isfinite(y.sum()):  # one reduction: NaN and inf propagate
+            if not math.isfinite(total(y)):  # one reduction: NaN and inf propagate
                 status, t_stop, message = "diverged", t, f"controller output became non-finite at t = {t:.6g} s"
                 break
             if k < steps:
-                F = y[:9 * n].reshape(n, 3, 3)[:, 0]
-                if faults.max_force is not None:
-                    F = faults.saturate(t, F)
+                F = take_F(y.tolist())
+                if saturating:
+                    F = faults.saturate(t, np.array(F))
                 plant.advance(F)
             if bar is not None and k % 1000 == 0:
                 bar.update(min(1000, steps - bar.n))
@@ -252,19 +262,21 @@ def _watchdog(t: float, u: np.ndarray, plant, wd: dict) -> str:
     """Why the run must stop now, or ''. Checks the true state, before any sensor noise."""
     if not math.isfinite(u.sum() + plant.pos.sum()):  # u holds velocities and forces; pos the rest
         return f"plant state became non-finite at t = {t:.6g} s"
-    z = plant.deflections()
-    z2 = np.add.reduce(z * z, axis=1)
-    if z2.max() > wd["max_deflection"] ** 2:
-        i = int(np.argmax(z2))
+    # Squared norms in Python floats: the row sums numpy did (x*x + y*y + z*z, left to right), at a
+    # fraction of the cost for a few rows. No NaN can get here (the sums above were finite), so
+    # max() is numpy's max and index() its argmax (the first).
+    z2 = [x * x + y * y + z * z for x, y, z in plant.deflections().tolist()]
+    z2_max = max(z2)
+    if z2_max > wd["max_deflection"] ** 2:
+        i = z2.index(z2_max)
         return (f"contact deflection of agent {i + 1} reached {math.sqrt(z2[i]):.4g} m > watchdog.max_deflection = "
                 f"{wd['max_deflection']:g} m at t = {t:.6g} s")
-    v = plant.vel
-    v2 = np.add.reduce(v * v, axis=1)
-    if v2.max() > wd["max_speed"] ** 2:
-        j = int(np.argmax(v2))
-        speed = np.sqrt(v2)
+    v2 = [x * x + y * y + z * z for x, y, z in plant.vel.tolist()]
+    v2_max = max(v2)
+    if v2_max > wd["max_speed"] ** 2:
+        j = v2.index(v2_max)
         who = "payload" if j == plant.n else f"agent {j + 1}"
-        return (f"speed of the {who} reached {speed[j]:.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
+        return (f"speed of the {who} reached {math.sqrt(v2[j]):.4g} m/s > watchdog.max_speed = {wd['max_speed']:g} m/s "
                 f"at t = {t:.6g} s")
     return ""
 
