@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from controller_fmu.build import cached_fmu  # noqa: E402
+import controller_fmu.core as core  # noqa: E402
 from controller_fmu.core import CLController  # noqa: E402
 from orchestrator.controllers import FmuController  # noqa: E402
 from orchestrator.logger import CsvLog  # noqa: E402
@@ -127,8 +128,16 @@ def bench_bare_pybullet(scn, steps: int) -> float:
     return dt / steps
 
 
-def bench_core(scn, U) -> float:
-    ctl = CLController(controller_config(scn))
+def bench_core(scn, U, arrays: bool | None = None) -> float:
+    """The core alone on recorded inputs; ``arrays`` forces the agents' arithmetic on arrays (True)
+    or on lists (False) instead of the choice by N (controller_fmu.core.VECTOR_MIN_AGENTS)."""
+    saved = core.VECTOR_MIN_AGENTS
+    if arrays is not None:
+        core.VECTOR_MIN_AGENTS = 1 if arrays else 10 ** 9
+    try:
+        ctl = CLController(controller_config(scn))
+    finally:
+        core.VECTOR_MIN_AGENTS = saved
     h = scn["step"]
 
     def loop():
@@ -215,6 +224,8 @@ def main(argv=None) -> int:
             r["plant_us"] = 1e6 * med([bench_plant(scn, F) for _ in range(args.repeat)])
             r["bare_pybullet_us"] = 1e6 * med([bench_bare_pybullet(scn, steps) for _ in range(args.repeat)])
             r["core_us"] = 1e6 * med([bench_core(scn, U) for _ in range(args.repeat)])
+            r["core_lists_us"] = 1e6 * med([bench_core(scn, U, arrays=False) for _ in range(args.repeat)])
+            r["core_arrays_us"] = 1e6 * med([bench_core(scn, U, arrays=True) for _ in range(args.repeat)])
             r["fmu_us"] = 1e6 * med([bench_fmu(scn, U, fmu) for _ in range(args.repeat)])
             r["log_us"] = 1e6 * med([bench_log(scn, data, tmp) for _ in range(args.repeat)])
             r["step_us"] = 1e6 * r["full_fmu_s"] / (steps + 1)
@@ -236,6 +247,9 @@ def main(argv=None) -> int:
               f"{r['core_us']:.1f} | {r['boundary_us']:.1f} ({100 * r['boundary_us'] / r['step_us']:.0f} %) | "
               f"{r['log_us']:.2f} | {other:.1f} | {r['full_inprocess_s']:.3f} | {r['bare_pybullet_us']:.1f} | "
               f"{r['step_us'] / r['bare_pybullet_us']:.2f} | {r['step_us'] / r['N']:.2f} |")
+    print(f"\ncore µs/step with the agents' arithmetic on lists / on arrays (VECTOR_MIN_AGENTS = "
+          f"{core.VECTOR_MIN_AGENTS} picks): " + ", ".join(
+              f"N = {r['N']}: {r['core_lists_us']:.1f} / {r['core_arrays_us']:.1f}" for r in rows))
     by_n = {r["N"]: r for r in rows}
     if 4 in by_n and 32 in by_n:
         print(f"\nscaling: µs per agent-step at N = 32 / at N = 4 = "
