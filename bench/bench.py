@@ -223,14 +223,17 @@ def main(argv=None) -> int:
             r["full_inprocess_s"] = med([bench_full(scn, tmp, "inprocess") for _ in range(args.repeat)])
             r["plant_us"] = 1e6 * med([bench_plant(scn, F) for _ in range(args.repeat)])
             r["bare_pybullet_us"] = 1e6 * med([bench_bare_pybullet(scn, steps) for _ in range(args.repeat)])
-            r["core_us"] = 1e6 * med([bench_core(scn, U) for _ in range(args.repeat)])
+            # The boundary is the FMU replay less the core replay: timed in pairs, back to back, and the
+            # median of the pairs' differences taken, so that a drift of the machine's speed cancels.
+            pairs = [(bench_core(scn, U), bench_fmu(scn, U, fmu)) for _ in range(args.repeat)]
+            r["core_us"] = 1e6 * med([c for c, _ in pairs])
+            r["fmu_us"] = 1e6 * med([f for _, f in pairs])
+            r["boundary_us"] = 1e6 * med([f - c for c, f in pairs])
             r["core_lists_us"] = 1e6 * med([bench_core(scn, U, arrays=False) for _ in range(args.repeat)])
             r["core_arrays_us"] = 1e6 * med([bench_core(scn, U, arrays=True) for _ in range(args.repeat)])
-            r["fmu_us"] = 1e6 * med([bench_fmu(scn, U, fmu) for _ in range(args.repeat)])
             r["log_us"] = 1e6 * med([bench_log(scn, data, tmp) for _ in range(args.repeat)])
             r["step_us"] = 1e6 * r["full_fmu_s"] / (steps + 1)
             r["rtf"] = scn["duration"] / r["full_fmu_s"]
-            r["boundary_us"] = r["fmu_us"] - r["core_us"]
             rows.append(r)
             print(f"N={n:3d}: {r['full_fmu_s']:.3f} s wall for {scn['duration']:g} s ({r['rtf']:.1f}x real time), "
                   f"{r['step_us']:.1f} us/step", flush=True)

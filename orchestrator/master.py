@@ -231,12 +231,12 @@ def run_scenario(scn: dict, out_dir: str | Path, *, controller: str | None = Non
             if bar is not None and k % 1000 == 0:
                 bar.update(min(1000, steps - bar.n))
     finally:
+        log.close()  # the last block of rows is written here: part of the run's wall time
         wall = time.perf_counter() - wall0
         for sig, hnd in old_handlers.items():
             signal.signal(sig, hnd)
         if bar is not None:
             bar.close()
-        log.close()
         ctrl.close()
         plant.close()
 
