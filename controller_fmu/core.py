@@ -235,8 +235,6 @@ class CLController:
     def reset(self) -> None:
         c, n, d = self.config, self.n, self.d
         nd = n * d
-        self.m = np.asarray(c.agent_mass, dtype=float)
-        self.K = np.asarray(c.K, dtype=float)
         # Estimates: theta_i (drag, eq. 14) flat (N d); theta_c = [F_d, M_c] (d + 1) (eq. 22).
         # The agents' per-step state and constants: flat lists of floats for a few agents, (N, d)
         # numpy arrays for many (see the class docstring); the same values either way.
@@ -257,10 +255,11 @@ class CLController:
             self.grav[2] = c.g
         # Per-entry constants of the flat per-step lists.
         self._grav_l = self.grav.tolist()
-        self._negK = per([[-float(k)] for k in self.K])  # -K_i
-        self._inv_m = per([[1.0 / float(m)] for m in self.m])  # 1/m_i
-        self._neg_inv_m = per([[-1.0 / float(m)] for m in self.m])
-        self._mg = per([[float(m) * gj for gj in self._grav_l] for m in self.m])  # m_i g e3
+        masses = [float(m) for m in c.agent_mass]
+        self._negK = per([[-float(k)] for k in c.K])  # -K_i
+        self._inv_m = per([[1.0 / m] for m in masses])  # 1/m_i
+        self._neg_inv_m = per([[-1.0 / m] for m in masses])
+        self._mg = per([[m * gj for gj in self._grav_l] for m in masses])  # m_i g e3
         # History stacks (eqs. 17, 18, 23). Agents: G is diagonal, stored as (N, M, d).
         M = c.stack_size
         self.stack_G = np.zeros((n, M, d))
@@ -745,7 +744,7 @@ class CLController:
     # this list covers every attribute of a stepped controller, so a new piece of
     # state cannot be left out of a saved state.
     STATE_ATTRIBUTES = (
-        "_vector", "m", "K", "_th", "theta_c_hat", "_gi", "gamma_inv_c", "_gic_lower", "grav", "_grav_l", "_negK",
+        "_vector", "_th", "theta_c_hat", "_gi", "gamma_inv_c", "_gic_lower", "grav", "_grav_l", "_negK",
         "_inv_m", "_neg_inv_m", "_mg",
         "stack_G", "stack_R", "stack_count", "stack_changed_at", "sum_GG", "sum_GR", "lambda_min", "lambda_max",
         "stack_Gc", "stack_Pc", "stack_count_c", "stack_changed_at_c", "sum_GcGc", "sum_GcPc",

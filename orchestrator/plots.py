@@ -21,6 +21,20 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, axes, title: str, path, legend: dict | None = None) -> Path:
+    """Grid and legend on every axis, the time label, the title; write the PNG and close the figure."""
+    axes = np.atleast_1d(axes)
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(**(legend or {"loc": "best", "fontsize": 8}))
+    axes[-1].set_xlabel("time t [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def plot_run(run_dir: str | Path) -> list[Path]:
     plt = _pyplot()
     import pandas as pd
@@ -41,18 +55,10 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     paths = []
 
     def finish(fig, axes, fname, title):
-        for a in np.atleast_1d(axes):
-            if t_on is not None:
+        if t_on is not None:
+            for a in np.atleast_1d(axes):
                 a.axvline(t_on, color="0.5", ls=":", lw=1, label="CL on")
-            a.grid(True, alpha=0.3)
-            a.legend(loc="best", fontsize=8)
-        np.atleast_1d(axes)[-1].set_xlabel("time t [s]")
-        fig.suptitle(f"{title}\n{name}", fontsize=10)
-        fig.tight_layout()
-        p = run / fname
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(plt, fig, axes, f"{title}\n{name}", run / fname))
 
     # Fig. 2 / 6: velocities of agent 1 and the payload against v^d
     fig, axes = plt.subplots(dims, 1, figsize=(7, 2.2 * dims), sharex=True)
@@ -158,16 +164,10 @@ def plot_cl_comparison(run_on, run_off, out_png) -> Path:
     axes[2].set_ylabel("mass: relative error")
     for a in axes:
         a.axhline(0, color="k", lw=0.5)
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=7, ncol=2, loc="best")
         a.set_ylim(-1.3, 1.3)
-    axes[-1].set_xlabel("time t [s]")
-    fig.suptitle("Parameter convergence without persistent excitation: concurrent learning on vs off\n"
-                 "paper-example-1 vs paper-example-1-no-cl (same run, cl_enabled = false)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return Path(out_png)
+    return _save(plt, fig, axes, "Parameter convergence without persistent excitation: concurrent learning on vs off\n"
+                 "paper-example-1 vs paper-example-1-no-cl (same run, cl_enabled = false)", out_png,
+                 legend={"fontsize": 7, "ncol": 2, "loc": "best"})
 
 
 def plot_excitation(run_dither, run_none, out_png) -> Path:
@@ -186,13 +186,5 @@ def plot_excitation(run_dither, run_none, out_png) -> Path:
     axes[0].set_ylabel("$v^d_z$ [m/s]")
     axes[1].set_ylabel("$(\\hat C_1^z - C_1^z)/C_1^z$")
     axes[2].set_ylabel("$\\|f_1 - \\hat f_1^d\\|$ [N]")
-    for a in axes:
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=8, loc="best")
-    axes[-1].set_xlabel("time t [s]")
-    fig.suptitle("z-drag identifiability with the payload estimate initialised at the truth\n"
-                 "excitation-dither vs excitation-none", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return Path(out_png)
+    return _save(plt, fig, axes, "z-drag identifiability with the payload estimate initialised at the truth\n"
+                 "excitation-dither vs excitation-none", out_png)
