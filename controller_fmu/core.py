@@ -35,6 +35,28 @@ DEFAULT_AGENT_MASS = 0.75  # kg, the paper's m_i
 # it: both evaluate the same operations in the same order (tests/test_core.py).
 VECTOR_MIN_AGENTS = 10
 
+# The compiled kernel (kernel.c): the same per-step arithmetic in C, the same bits. Built when
+# coopcl is installed and bundled in the FMU under its own name (build.py rewrites the line
+# below); without it (no compiler, another interpreter, COOPCL_KERNEL=0) the Python code runs.
+_KERNEL_MODULE = "controller_fmu._kernel"
+_KERNEL_ABI = 1
+
+
+def _load_kernel():
+    import importlib
+    import os
+
+    if os.environ.get("COOPCL_KERNEL", "1") == "0":
+        return None
+    try:
+        mod = importlib.import_module(_KERNEL_MODULE)
+    except ImportError:
+        return None
+    return mod if getattr(mod, "ABI", None) == _KERNEL_ABI else None
+
+
+_kernel = _load_kernel()
+
 
 class ConfigError(ValueError):
     """A controller parameter is outside its valid range."""
