@@ -39,7 +39,7 @@ VECTOR_MIN_AGENTS = 10
 # coopcl is installed and bundled in the FMU under its own name (build.py rewrites the line
 # below); without it (no compiler, another interpreter, COOPCL_KERNEL=0) the Python code runs.
 _KERNEL_MODULE = "controller_fmu._kernel"
-_KERNEL_ABI = 1
+_KERNEL_ABI = 3
 
 
 def _load_kernel():
@@ -260,7 +260,7 @@ class CLController:
         # Estimates: theta_i (drag, eq. 14) flat (N d); theta_c = [F_d, M_c] (d + 1) (eq. 22).
         # The agents' per-step state and constants: flat lists of floats for a few agents, (N, d)
         # numpy arrays for many (see the class docstring); the same values either way.
-        self._vector = n >= VECTOR_MIN_AGENTS
+        self._vector = n >= VECTOR_MIN_AGENTS and _kernel is None  # the kernel is fastest on lists for any N
         per = (lambda rows: np.array(rows, dtype=float).reshape(n, -1)) if self._vector else (
             lambda rows: [float(x) for row in rows for x in row])
         self._th = per([row[:d] for row in c.C_hat0])  # theta_hat_i, drag (eq. 14)
@@ -336,16 +336,26 @@ class CLController:
         n, d = self.n, self.d
         if not h > 0 or not math.isfinite(h):
             raise ConfigError(f"step size: must be a finite number > 0, got {h!r}")
-        ul = u.tolist() if type(u) is np.ndarray else np.asarray(u, dtype=float).tolist()
-        if len(ul) != self.n_inputs:
-            raise ValueError(f"input: needs {self.n_inputs} values, got {len(ul)}")
-        if not math.isfinite(sum(ul)) and not all(map(math.isfinite, ul)):  # one sum; the exact test on failure
-            raise ValueError(f"input: non-finite value in {_first_bad(np.asarray(ul), n)}")
         if self._h is None:
+            self._check_input(u)
             self._start(h)
         elif h != self._h and not math.isclose(h, self._h, rel_tol=1e-9, abs_tol=0.0):
             raise ConfigError(f"step size: must stay {self._h!r}, got {h!r}")
 
+        c = self.config
+        if _kernel is not None and not self._vector:  # the same step in C (kernel.c), the same bits
+            cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
+            xsum = _kernel.step(self, t, u, self.theta_c_hat, cl_active)
+            if xsum is not True:  # the payload update is left to Python, or u was refused
+                if type(xsum) is not list:
+                    xsum = self._kernel_retry(t, u, xsum, cl_active)
+                if xsum is not True:
+                    self.cl_active = cl_active
+                    self._update_payload(xsum)
+            self.cl_active = cl_active
+            self._k += 1
+            return self._out_arr
+        ul = self._check_input(u)
         nd = n * d
         li = self._n_int
         cum, out = self._cum, self._out
@@ -388,7 +398,6 @@ class CLController:
         ring[self._k % len(ring)][:] = cum
         if self._k >= self._n_win:
             self._candidate(t, cum, ring[(self._k - self._n_win) % len(ring)], thc)
-        c = self.config
         self.cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
         if self._vector:
             self._update_agents_vector()
@@ -399,6 +408,25 @@ class CLController:
         self._update_payload(xsum)
         self._k += 1
         return self._out_arr
+
+    def _check_input(self, u) -> list:
+        """The inputs as a list of floats; ValueError naming the first bad entry."""
+        ul = u.tolist() if type(u) is np.ndarray else np.asarray(u, dtype=float).tolist()
+        if len(ul) != self.n_inputs:
+            raise ValueError(f"input: needs {self.n_inputs} values, got {len(ul)}")
+        if not math.isfinite(sum(ul)) and not all(map(math.isfinite, ul)):  # one sum; the exact test on failure
+            raise ValueError(f"input: non-finite value in {_first_bad(np.asarray(ul), self.n)}")
+        return ul
+
+    def _kernel_retry(self, t: float, u, refused, cl_active: bool) -> list:
+        """The kernel refused ``u`` and changed nothing: not n_inputs contiguous float64s
+        (NotImplemented), or a non-finite value (None)."""
+        if refused is None:
+            self._check_input(u)  # raises, naming the signal
+        xsum = _kernel.step(self, t, np.array(self._check_input(u), dtype=float), self.theta_c_hat, cl_active)
+        if xsum is not True and type(xsum) is not list:  # pragma: no cover - _check_input accepted it
+            raise RuntimeError(f"controller kernel refused a checked input ({xsum!r})")
+        return xsum
 
     def _agents_scalar(self, ul: list, fd: list, w_prev: float, w_cur: float, w_rect: float):
         """The agents' part of a step, one pass over the flat lists: control law (12) and outputs,
@@ -501,6 +529,11 @@ class CLController:
         self._kh_payload = c.k_payload * h
         self._hmu_agent = h * c.mu_agent
         self._hmu_payload = h * c.mu_payload
+        # The kernel's constants (kernel.c, enum K_*), as floats.
+        self._kconst = tuple(float(x) for x in (
+            self.n, self.d, self._n_int, n_win, c.stack_size, self._trapezoid, h, self._e_agent, self._gamma_floor,
+            self._hmu_agent, c.dwell_time - 1e-9 * h, c.change_rel, c.change_abs, c.change_window,
+            c.change_arm_time, 1e-9 * h, self._e_payload, self._hmu_payload, self._grav_l[2] if self.d == 3 else 0.0))
         self._cache_agent_rates()
         self._cache_payload_rates()
 
@@ -731,10 +764,14 @@ class CLController:
         self._gi = gi
 
     def _update_payload(self, xsum: list) -> None:
-        """(22), (24), (25); ``xsum`` is sum_i xi_i."""
+        """(22), (24), (25); ``xsum`` is sum_i xi_i.
+
+        Element-wise numpy and then Python floats in a fixed order: kernel.c does the same
+        operations (matrix-vector product summed left to right, Cholesky), so the two agree
+        bit for bit; numpy's BLAS and LAPACK would not (their order and fused multiply-adds
+        depend on the machine)."""
         floor = self._gamma_floor
         active = self.cl_active
-        # Payload, the same in matrix form: (22), (24), (25).
         e = self._e_payload
         gic = self.gamma_inv_c * e
         lower = self._gic_lower * e
@@ -750,16 +787,23 @@ class CLController:
         self.gamma_inv_c = gic
         self._gic_lower = lower
         # (22): Phi_c = (1/N) Y_f^T sum_i xi_i, Y_f = [I_d, g e3]
-        n = self.n
+        n, p = self.n, self.d + 1
         phic = [x / n for x in xsum]
         phic.append(self._grav_l[2] * xsum[2] / n if self.d == 3 else 0.0)
         # Gamma_c^-1 (theta_c+ - theta_c) = -h mu Phi_c + h k (sum G P - script-G_c theta_c+), for theta_c+
-        rhs = gic @ self.theta_c_hat - self._hmu_payload * np.array(phic)
-        A = gic
+        thc = self.theta_c_hat.tolist()
+        g = gic.ravel().tolist()
+        hmu = self._hmu_payload
+        rhs = []
+        for i in range(p):
+            s = 0.0
+            for j in range(p):
+                s += g[i * p + j] * thc[j]
+            rhs.append(s - hmu * phic[i])
         if active:
-            rhs += self._kh_GcPc
-            A = gic + self._kh_GcGc
-        self.theta_c_hat = _solve(A, rhs)
+            rhs = [r + k for r, k in zip(rhs, self._kh_GcPc.tolist())]
+            g = (gic + self._kh_GcGc).ravel().tolist()
+        self.theta_c_hat = np.array(_cholesky_solve(g, rhs, p))
 
     # ------------------------------------------------------ save / restore
     # Every attribute that step() reads or writes. tests/test_core.py checks that
@@ -776,7 +820,7 @@ class CLController:
         "_n_int", "_prev_rect", "_prev_fm", "_prev_ym", "_prev_fsum", "_trapezoid",
         # screens and per-change caches (_candidate, _cache_*_rates) and step-size constants (_start)
         "_agents_filling", "_j_star", "_min_g2", "_v_min_c", "_sum_minus_GG_c", "_min_q_c", "_gamma_floor",
-        "_e_agent", "_e_payload", "_c1_agent", "_c1_payload", "_kh_agent", "_kh_payload", "_hmu_agent",
+        "_kconst", "_e_agent", "_e_payload", "_c1_agent", "_c1_payload", "_kh_agent", "_kh_payload", "_hmu_agent",
         "_hmu_payload", "_gi_rate", "_kh_GR", "_kh_GG", "_gic_rate", "_gic_lower_rate", "_kh_GcPc", "_kh_GcGc",
         # payload-change detection (_detect_change)
         "change_armed", "stack_purges", "_consistent_since", "_mismatch_since",
@@ -826,10 +870,34 @@ class CLController:
         return np.linalg.inv(self.gamma_inv_c)
 
 
-try:  # LAPACK's gesv without np.linalg.solve's Python wrapper (4 of its 6 us per call): the same bits
-    from numpy.linalg._umath_linalg import solve1 as _solve
-except ImportError:  # pragma: no cover - another numpy layout
-    _solve = np.linalg.solve
+def _cholesky_solve(a: list, b: list, p: int) -> list:
+    """x with A x = b, A symmetric positive definite (p x p, row-major; only its lower triangle is
+    read), by Cholesky A = L L^T. Every sum runs left to right from its first term, as in kernel.c."""
+    L = [0.0] * (p * p)
+    for j in range(p):
+        s = a[j * p + j]
+        for k in range(j):
+            s -= L[j * p + k] * L[j * p + k]
+        ljj = math.sqrt(s) if s >= 0.0 else math.nan  # C's sqrt: NaN, not an exception
+        L[j * p + j] = ljj
+        for i in range(j + 1, p):
+            s = a[i * p + j]
+            for k in range(j):
+                s -= L[i * p + k] * L[j * p + k]
+            L[i * p + j] = s / ljj
+    y = [0.0] * p
+    for i in range(p):
+        s = b[i]
+        for k in range(i):
+            s -= L[i * p + k] * y[k]
+        y[i] = s / L[i * p + i]
+    x = [0.0] * p
+    for i in reversed(range(p)):
+        s = y[i]
+        for k in range(i + 1, p):
+            s -= L[k * p + i] * x[k]
+        x[i] = s / L[i * p + i]
+    return x
 
 
 _STATE_FORMAT = 1

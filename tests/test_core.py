@@ -101,12 +101,17 @@ def test_state_covers_every_attribute():
     assert set(vars(ctl)) - structural == set(CLController.STATE_ATTRIBUTES)
 
 
-@pytest.mark.parametrize("n", [2, 12])  # the agents' arithmetic on lists, and on arrays (VECTOR_MIN_AGENTS)
+@pytest.mark.parametrize("n, form", [(2, "kernel"), (2, "lists"), (12, "arrays")])  # kernel.c; Python lists, arrays
 @pytest.mark.parametrize("through_bytes", [False, True])
-def test_state_restore_replays_bit_for_bit(through_bytes, n):
+def test_state_restore_replays_bit_for_bit(monkeypatch, through_bytes, n, form):
     """Save at 3 s (stacks full, CL on), run to 5 s; restore into a fresh controller, run again: same bytes."""
+    import controller_fmu.core as core
     from controller_fmu.core import state_from_bytes, state_to_bytes
 
+    if form == "kernel":
+        assert core._kernel is not None
+    else:
+        monkeypatch.setattr(core, "_kernel", None)
     h = 1e-3
     ctl = CLController(ControllerConfig(n_agents=n))
     for k in range(3000):
@@ -122,25 +127,6 @@ def test_state_restore_replays_bit_for_bit(through_bytes, n):
     ctl.set_state(state)
     third = np.array([ctl.step(k * h, h, excited_inputs(n, k * h)).copy() for k in range(3000, 5000)])
     assert third.tobytes() == first.tobytes()
-
-
-@pytest.mark.parametrize("dimension", [3, 2])
-@pytest.mark.parametrize("quadrature", ["trapezoid", "rectangle"])
-def test_list_and_array_arithmetic_give_the_same_bits(monkeypatch, dimension, quadrature):
-    """The agents' per-step arithmetic on flat lists (few agents) and on (N, d) arrays (many) are
-    the same operations in the same order: forcing either for the same run gives the same bytes."""
-    import controller_fmu.core as core
-
-    n, h = 3, 1e-3
-    runs = []
-    for threshold in (1, 1000):  # arrays from 1 agent on; lists up to 999
-        monkeypatch.setattr(core, "VECTOR_MIN_AGENTS", threshold)
-        ctl = CLController(ControllerConfig(n_agents=n, dimension=dimension, quadrature=quadrature,
-                                            C_hat0=[[0.1, 0.2, 0.3]] * n))
-        assert ctl._vector == (threshold == 1)
-        runs.append(np.array([ctl.step(k * h, h, excited_inputs(n, k * h)).copy() for k in range(3000)]))
-        assert ctl.stack_count.min() == 10 and ctl.cl_active
-    assert runs[0].tobytes() == runs[1].tobytes()
 
 
 def test_state_rejects_foreign_data():

@@ -1,6 +1,7 @@
 """Bad input, divergence, interruption and faults in the loop (issue 8)."""
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -167,18 +168,22 @@ def test_forced_divergence_stops_with_exit_3_and_a_valid_log(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_keeps_a_valid_partial_log(tmp_path, sig):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", "paper-example-1", "--out", str(out),
+    # paper example 1 made 600 s long, so that the signal surely arrives during the run on a fast machine
+    text = (ROOT / "orchestrator" / "scenarios" / "paper-example-1.toml").read_text()
+    scn = tmp_path / "long.toml"
+    scn.write_text(re.sub(r"(?m)^duration = .*$", "duration = 600.0", text, count=1))
+    p = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(scn), "--out", str(out),
                           "--controller", "inprocess"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     deadline = time.monotonic() + 60
     while not (out / "log.csv.part").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(0.5)  # a few simulated seconds into the 20-s run
+    time.sleep(0.5)  # a few simulated seconds into the run
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "interrupted" and 0 < s["stopped_at"] < 20.0, s["message"]
+    assert s["status"] == "interrupted" and 0 < s["stopped_at"] < 600.0, s["message"]
     text = (out / "log.csv").read_text()
     assert text.endswith("\n")
     df = pd.read_csv(out / "log.csv")
