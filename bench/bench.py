@@ -5,7 +5,7 @@ Measures, in one run so that the ratios are comparable on a shared machine:
 - the whole co-simulation of paper example 1 (N = 2, h = 1 ms, 20 s) through the FMU
   and with the controller in-process: wall time, real-time factor, µs per step;
 - the split of a step: plant (PyBullet world + springs + drag), controller core
-  (numpy), FMU boundary (fmi2SetReal + fmi2DoStep + fmi2GetReal, less the core it
+  (in-process, compiled kernel when built), FMU boundary (fmi2SetReal + fmi2DoStep + fmi2GetReal, less the core it
   runs), logging; each timed in its own replay loop on the inputs of a recorded
   run, so the numbers are of the real code and not of a timer inside the loop;
 - the bare PyBullet loop with the same bodies (read the states, apply forces, step,
@@ -128,22 +128,26 @@ def bench_bare_pybullet(scn, steps: int) -> float:
     return dt / steps
 
 
-def bench_core(scn, U, arrays: bool | None = None) -> float:
-    """The core alone on recorded inputs; ``arrays`` forces the agents' arithmetic on arrays (True)
-    or on lists (False) instead of the choice by N (controller_fmu.core.VECTOR_MIN_AGENTS)."""
-    saved = core.VECTOR_MIN_AGENTS
-    if arrays is not None:
-        core.VECTOR_MIN_AGENTS = 1 if arrays else 10 ** 9
+def bench_core(scn, U, form: str | None = None) -> float:
+    """The core alone on recorded inputs; ``form`` forces its arithmetic: "kernel" (kernel.c), "lists"
+    or "arrays" (the Python code on flat lists or on (N, d) arrays) instead of the choice by N."""
+    saved = core.VECTOR_MIN_AGENTS, core._kernel
+    if form is not None:
+        core.VECTOR_MIN_AGENTS = 1 if form == "arrays" else 10 ** 9
+        if form != "kernel":
+            core._kernel = None
+        elif core._kernel is None:
+            return math.nan
     try:
         ctl = CLController(controller_config(scn))
-    finally:
-        core.VECTOR_MIN_AGENTS = saved
-    h = scn["step"]
+        h = scn["step"]
 
-    def loop():
-        for k in range(len(U)):
-            ctl.step(k * h, h, U[k])
-    return timed(loop) / len(U)
+        def loop():
+            for k in range(len(U)):
+                ctl.step(k * h, h, U[k])
+        return timed(loop) / len(U)
+    finally:
+        core.VECTOR_MIN_AGENTS, core._kernel = saved
 
 
 def bench_fmu(scn, U, fmu) -> float:
@@ -229,8 +233,8 @@ def main(argv=None) -> int:
             r["core_us"] = 1e6 * med([c for c, _ in pairs])
             r["fmu_us"] = 1e6 * med([f for _, f in pairs])
             r["boundary_us"] = 1e6 * med([f - c for c, f in pairs])
-            r["core_lists_us"] = 1e6 * med([bench_core(scn, U, arrays=False) for _ in range(args.repeat)])
-            r["core_arrays_us"] = 1e6 * med([bench_core(scn, U, arrays=True) for _ in range(args.repeat)])
+            for form in ("kernel", "lists", "arrays"):
+                r[f"core_{form}_us"] = 1e6 * med([bench_core(scn, U, form) for _ in range(args.repeat)])
             r["log_us"] = 1e6 * med([bench_log(scn, data, tmp) for _ in range(args.repeat)])
             r["step_us"] = 1e6 * r["full_fmu_s"] / (steps + 1)
             r["rtf"] = scn["duration"] / r["full_fmu_s"]
@@ -250,9 +254,10 @@ def main(argv=None) -> int:
               f"{r['core_us']:.1f} | {r['boundary_us']:.1f} ({100 * r['boundary_us'] / r['step_us']:.0f} %) | "
               f"{r['log_us']:.2f} | {other:.1f} | {r['full_inprocess_s']:.3f} | {r['bare_pybullet_us']:.1f} | "
               f"{r['step_us'] / r['bare_pybullet_us']:.2f} | {r['step_us'] / r['N']:.2f} |")
-    print(f"\ncore µs/step with the agents' arithmetic on lists / on arrays (VECTOR_MIN_AGENTS = "
-          f"{core.VECTOR_MIN_AGENTS} picks): " + ", ".join(
-              f"N = {r['N']}: {r['core_lists_us']:.1f} / {r['core_arrays_us']:.1f}" for r in rows))
+    print(f"\ncore µs/step, compiled kernel / Python on lists / Python on arrays (in-process kernel: "
+          f"{core._kernel.__name__ if core._kernel else 'none'}): " + ", ".join(
+              f"N = {r['N']}: {r['core_kernel_us']:.1f} / {r['core_lists_us']:.1f} / {r['core_arrays_us']:.1f}"
+              for r in rows))
     by_n = {r["N"]: r for r in rows}
     if 4 in by_n and 32 in by_n:
         print(f"\nscaling: µs per agent-step at N = 32 / at N = 4 = "

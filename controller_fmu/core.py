@@ -797,8 +797,8 @@ class CLController:
         rhs = []
         for i in range(p):
             s = 0.0
-            for j in range(p):
-                s += g[i * p + j] * thc[j]
+            for x, y in zip(g[i * p:i * p + p], thc):
+                s += x * y
             rhs.append(s - hmu * phic[i])
         if active:
             rhs = [r + k for r, k in zip(rhs, self._kh_GcPc.tolist())]
@@ -873,30 +873,32 @@ class CLController:
 def _cholesky_solve(a: list, b: list, p: int) -> list:
     """x with A x = b, A symmetric positive definite (p x p, row-major; only its lower triangle is
     read), by Cholesky A = L L^T. Every sum runs left to right from its first term, as in kernel.c."""
-    L = [0.0] * (p * p)
-    for j in range(p):
-        s = a[j * p + j]
-        for k in range(j):
-            s -= L[j * p + k] * L[j * p + k]
-        ljj = math.sqrt(s) if s >= 0.0 else math.nan  # C's sqrt: NaN, not an exception
-        L[j * p + j] = ljj
-        for i in range(j + 1, p):
-            s = a[i * p + j]
-            for k in range(j):
-                s -= L[i * p + k] * L[j * p + k]
-            L[i * p + j] = s / ljj
-    y = [0.0] * p
+    L = []  # rows of L, each as long as its index + 1
+    for i in range(p):
+        row = a[i * p:i * p + i + 1]
+        Li = []
+        for j in range(i):
+            s = row[j]
+            for x, y in zip(Li, L[j]):  # k < j
+                s -= x * y
+            Li.append(s / L[j][j])
+        s = row[i]
+        for x in Li:
+            s -= x * x
+        Li.append(math.sqrt(s) if s >= 0.0 else math.nan)  # C's sqrt: NaN, not an exception
+        L.append(Li)
+    y = []
     for i in range(p):
         s = b[i]
-        for k in range(i):
-            s -= L[i * p + k] * y[k]
-        y[i] = s / L[i * p + i]
+        for x, yk in zip(L[i], y):
+            s -= x * yk
+        y.append(s / L[i][i])
     x = [0.0] * p
     for i in reversed(range(p)):
         s = y[i]
         for k in range(i + 1, p):
-            s -= L[k * p + i] * x[k]
-        x[i] = s / L[i * p + i]
+            s -= L[k][i] * x[k]
+        x[i] = s / L[i][i]
     return x
 
 
