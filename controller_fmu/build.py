@@ -16,15 +16,23 @@ library, so that an error the slave logs comes back as fmi2Error, and so that
 fmi2SetReal of inputs and fmi2GetReal of inputs and outputs are done in C on the
 slave's value array (see docs/decisions.md, "FMI conventions"). The Windows
 binary is pythonfmu's own.
+
+The core's compiled kernel (``kernel.c``) ships too: on Linux it is compiled here as a
+CPython extension for the building interpreter, ``resources/coopcl_clkernel_<hash><EXT_SUFFIX>``,
+and the core's copy is rewritten to import it under that name. An interpreter of
+another version does not find it and runs the core's Python arithmetic (docs/decisions.md,
+"The compiled kernel: how it is built and found").
 """
 from __future__ import annotations
 
 import fcntl
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
@@ -35,6 +43,11 @@ HERE = Path(__file__).resolve().parent
 __all__ = ["build_fmu", "cached_fmu", "fmu_digest", "fmu_file_name", "model_identifier", "BuildError"]
 
 INNER_LIBRARY = "pythonfmu-export.so"  # pythonfmu's binary, beside the shim (name fixed in status_shim.c)
+# The line of core.py that names the compiled kernel's module; the FMU's copy names its own.
+KERNEL_LINE = '_KERNEL_MODULE = "controller_fmu._kernel"'
+# No FP contraction (FMA) and no fast-math: the kernel must give the bits of core.py's Python floats.
+# The same flags as pyproject.toml's ext-modules.
+KERNEL_FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
 
 
 class BuildError(RuntimeError):
@@ -53,7 +66,7 @@ def _version() -> str:
 def fmu_digest(n_agents: int) -> str:
     """A hash of everything that goes into the FMU for this N."""
     h = hashlib.sha256()
-    for name in ("core.py", "slave_template.py", "build.py", "status_shim.c"):
+    for name in ("core.py", "slave_template.py", "build.py", "status_shim.c", "kernel.c"):
         h.update((HERE / name).read_bytes())
     h.update(f"N={n_agents};v={_version()}".encode())
     try:
@@ -73,6 +86,22 @@ def model_identifier(n_agents: int) -> str:
     return f"coopcl_controller_n{n_agents}"
 
 
+def kernel_module_name(digest: str) -> str:
+    """The compiled kernel's module name inside the FMU of this digest."""
+    return f"coopcl_clkernel_{digest}"
+
+
+def _core_copy(source: str, kernel_module: str) -> str:
+    """core.py's text with its kernel module line naming the FMU's own kernel."""
+    pattern = re.compile("^" + re.escape(KERNEL_LINE) + "[ \t]*(#.*)?$", re.MULTILINE)
+    found = pattern.findall(source)
+    if len(found) != 1:
+        raise BuildError(f"build-fmu: controller_fmu/core.py must contain the line {KERNEL_LINE!r} exactly once "
+                         f"(found {len(found)}): the FMU's copy of the core names its compiled kernel there")
+    return pattern.sub(lambda m: f'_KERNEL_MODULE = "{kernel_module}"' + (f"  {m.group(1)}" if m.group(1) else ""),
+                       source)
+
+
 def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
     """Write ``coopcl_controller_n{N}.fmu`` into ``out_dir`` and return its path."""
     if int(n_agents) != n_agents or n_agents < 1:
@@ -81,6 +110,7 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
 
     digest = fmu_digest(n_agents)
     core_module = f"coopcl_clcore_{digest}"
+    kernel_module = kernel_module_name(digest)
     script_module = f"coopcl_clctrl_n{n_agents}_{digest}"
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -90,7 +120,8 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
         src = tmp / "src"
         src.mkdir()
         core_file = src / f"{core_module}.py"
-        core_file.write_bytes((HERE / "core.py").read_bytes())
+        core_file.write_text(_core_copy((HERE / "core.py").read_text(encoding="utf-8"), kernel_module),
+                             encoding="utf-8")
         script = (HERE / "slave_template.py").read_text()
         script = (script.replace("@CORE_MODULE@", core_module)
                   .replace("@N_AGENTS@", str(int(n_agents)))
@@ -115,9 +146,11 @@ def build_fmu(n_agents: int, out_dir: str | os.PathLike = ".") -> Path:
                     del sys.modules[name]
             while str(src) in sys.path:
                 sys.path.remove(str(src))
-        shim = _compile_shim(tmp) if sys.platform.startswith("linux") else None
+        linux = sys.platform.startswith("linux")
+        shim = _compile_shim(tmp) if linux else None
+        kernel = _compile_kernel(tmp, kernel_module) if linux else None
         final = tmp / "final.fmu"
-        _rewrite_fmu(tmp_fmu, final, n_agents, shim, script_module)
+        _rewrite_fmu(tmp_fmu, final, n_agents, shim, script_module, kernel)
         os.replace(final, dest)  # never a half-written FMU under the final name
     return dest
 
@@ -184,17 +217,35 @@ def _model_description(xml: bytes, n_agents: int) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
 
-def _compile_shim(tmp: Path) -> Path:
+def _find_cc(what: str) -> str:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
-        raise BuildError("build-fmu: no C compiler found (set CC, or install gcc): the FMU's status shim "
-                         "(controller_fmu/status_shim.c) is compiled on Linux")
+        raise BuildError(f"build-fmu: no C compiler found (set CC, or install gcc): {what} is compiled on Linux")
+    return cc
+
+
+def _compile_shim(tmp: Path) -> Path:
+    cc = _find_cc("the FMU's status shim (controller_fmu/status_shim.c)")
     out = tmp / "status_shim.so"
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", "-Wextra",
            "-o", str(out), str(HERE / "status_shim.c"), "-ldl"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise BuildError(f"build-fmu: compiling the status shim failed ({' '.join(cmd)}):\n{res.stderr.strip()}")
+    return out
+
+
+def _compile_kernel(tmp: Path, kernel_module: str) -> Path:
+    """kernel.c as a CPython extension module named ``kernel_module``, for this interpreter's version."""
+    cc = _find_cc("the controller core's kernel (controller_fmu/kernel.c)")
+    paths = sysconfig.get_paths()
+    includes = dict.fromkeys([paths["include"], paths["platinclude"]])  # usually one folder
+    out = tmp / (kernel_module + sysconfig.get_config_var("EXT_SUFFIX"))
+    cmd = [cc, "-shared", "-fPIC", *KERNEL_FLAGS, f"-DCOOPCL_KERNEL_NAME={kernel_module}",
+           *[f"-I{d}" for d in includes], "-o", str(out), str(HERE / "kernel.c")]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise BuildError(f"build-fmu: compiling the kernel failed ({' '.join(cmd)}):\n{res.stderr.strip()}")
     return out
 
 
@@ -214,9 +265,10 @@ def _entry_stub(script_module: str, slave_module: str) -> str:
             f"from {slave_module} import CoopclController  # noqa: E402,F401\n")
 
 
-def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None, script_module: str) -> None:
+def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None, script_module: str,
+                 kernel: Path | None = None) -> None:
     """Copy the FMU made by pythonfmu: model description completed, the slave behind a one-line entry
-    module, the status shim in front of pythonfmu's binary."""
+    module, the status shim in front of pythonfmu's binary, the compiled kernel in resources/."""
     linux_binary = f"binaries/linux64/{model_identifier(n_agents)}.so"
     entry = f"resources/{script_module}.py"
     slave_module = script_module.replace("coopcl_clctrl_", "coopcl_clslave_")
@@ -236,6 +288,9 @@ def _rewrite_fmu(src: Path, dest: Path, n_agents: int, shim: Path | None, script
                 zout.writestr(f"binaries/linux64/{INNER_LIBRARY}", data)
                 data = shim.read_bytes()
             zout.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED)
+        if kernel is not None:
+            # resources/ is on sys.path when the host imports the FMU's modules: the core's copy imports it.
+            zout.write(kernel, f"resources/{kernel.name}", compress_type=zipfile.ZIP_DEFLATED)
 
 
 def _documentation(n_agents: int) -> str:
@@ -248,10 +303,16 @@ def _documentation(n_agents: int) -> str:
         body = "".join("<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
         return f"<table>{head}{body}</table>"
 
+    kernel_note = ""
+    if sys.platform.startswith("linux"):
+        suffix = escape(sysconfig.get_config_var("EXT_SUFFIX"))
+        kernel_note = (f"<p>The core's per-step arithmetic is also compiled (resources/*{suffix}), for CPython "
+                       f"{sys.version_info.major}.{sys.version_info.minor}, the interpreter that built this FMU; "
+                       "on any other interpreter it runs in Python (the kernel is written to give the same bits).</p>")
     signals = [(n, c, "Real", u, d) for n, c, u, d in signal_table(n_agents)]
     params = [(n, "parameter", t, u, d) for n, t, u, d, _ in parameter_table(n_agents)]
     return ("<html><body><h1>coopcl concurrent-learning controller</h1>"
             f"<p>N = {n_agents} agents. FMI 2.0 Co-Simulation, fixed communication step. The row a master "
             "logs at t_k holds the inputs set at t_k and the outputs read after doStep(t_k, h).</p>"
-            "<p>Runs on the host's Python interpreter, which needs numpy.</p>"
+            "<p>Runs on the host's Python interpreter, which needs numpy.</p>" + kernel_note +
             f"<h2>Signals</h2>{table(signals)}<h2>Parameters</h2>{table(params)}</body></html>")
