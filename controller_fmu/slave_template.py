@@ -25,9 +25,14 @@ FMU state: ``_get_fmu_state`` returns a deep copy of everything (the value
 array, the integer parameters and the controller's whole internal state), so
 fmi2GetFMUstate / fmi2SetFMUstate and the serialisation functions cover the
 history stacks, Gamma, the window-integral buffers and the timers.
+
+Which arithmetic the core runs (its compiled kernel, shipped in resources/ for the
+interpreter that built the FMU, or its Python code) is logged once per instance, at
+instantiation, with status fmi2OK in the category ``logDebug``.
 """
 import _ctypes
 import ctypes
+import importlib
 import os
 import sys
 
@@ -46,6 +51,31 @@ N_AGENTS = @N_AGENTS@
 COOPCL_VERSION = "@VERSION@"
 STATE_FORMAT = "coopcl-fmu-state-1"
 MODEL_IDENTIFIER = "@MODEL_NAME@"
+DEBUG_CATEGORY = "logDebug"
+
+
+def _kernel_report():
+    """One line saying which arithmetic the core runs: its compiled kernel, or Python and why."""
+    kernel = getattr(core, "_kernel", None)
+    if kernel is not None:
+        return f"controller core: compiled kernel {kernel.__name__}"
+    name = getattr(core, "_KERNEL_MODULE", None)
+    if name is None:
+        why = "this core has no kernel hook"
+    elif os.environ.get("COOPCL_KERNEL", "1") == "0":
+        why = "COOPCL_KERNEL=0"
+    else:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as exc:  # not in resources/ for this interpreter (another Python version, not Linux)
+            why = f"cannot import {name}: {exc}"
+        else:
+            why = f"{name} has ABI {getattr(mod, 'ABI', None)!r}, the core needs {getattr(core, '_KERNEL_ABI', None)!r}"
+    return f"controller core: Python (no compiled kernel: {why})"
+
+
+# Worked out once, when the FMU's modules are imported (the core loads its kernel then); logged per instance.
+KERNEL_REPORT = _kernel_report()
 
 
 def _attach_to_shim(resources, real, n_in, n_out):
@@ -78,6 +108,9 @@ def _attach_to_shim(resources, real, n_in, n_out):
 
 
 class CoopclController(Fmi2Slave):
+    log_categories = {**Fmi2Slave.log_categories,
+                      DEBUG_CATEGORY: "Debug messages: at instantiation, which arithmetic the controller core runs "
+                                      "(its compiled kernel, or Python and why)."}
     author = "coopcl developers"
     license = "MIT"
     version = COOPCL_VERSION
@@ -133,6 +166,7 @@ class CoopclController(Fmi2Slave):
         # Last: from here on the shim reads and writes self._real directly (it must never be replaced).
         self._shim_attached = (kwargs.get("logger") is not None
                                and _attach_to_shim(self.resources, self._real, self.n_in, self.n_out))
+        self.log(KERNEL_REPORT, Fmi2Status.ok, DEBUG_CATEGORY)
 
     # Bulk access to the Real array (the shim's C fast path covers inputs and outputs when attached). A bad
     # value reference is an fmi2Error, not an exception (pythonfmu would make that fmi2Fatal and free the
