@@ -91,6 +91,49 @@ def test_the_fmu_runs_its_own_kernel_and_says_so_once(fmu2):
         ctl.close()
 
 
+def _messages_with(fmu_path, logging_on, categories=None):
+    """(status, category, text) of every message up to exitInitializationMode, for this logging set-up."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+
+    md = read_model_description(str(fmu_path))
+    messages = []
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(
+        lambda env, inst, status, cat, msg: messages.append((status, cat.decode(), msg.decode())))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="logging")
+    fmu.instantiate(loggingOn=logging_on, callbacks=cb)
+    try:
+        if categories is not None:
+            fmu.setDebugLogging(True, categories)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.doStep(0.0, H)
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()
+    return messages
+
+
+def test_the_kernel_report_is_a_debug_message_the_host_can_turn_on_and_off(fmu2):
+    """Category logDebug (declared in the model description), status fmi2OK; sent with loggingOn at
+    fmi2Instantiate, or when fmi2SetDebugLogging right after it names logDebug; not sent otherwise."""
+    from fmpy import read_model_description
+
+    assert "logDebug" in [c.name for c in read_model_description(str(fmu2)).logCategories]
+    report = [(0, "logDebug")]
+    assert [(st, cat) for st, cat, m in _messages_with(fmu2, True) if m.startswith("controller core: ")] == report
+    assert [(st, cat) for st, cat, m in _messages_with(fmu2, False, ["logDebug"])
+            if m.startswith("controller core: ")] == report
+    assert _messages_with(fmu2, False) == []
+    assert _messages_with(fmu2, False, ["logStatusError"]) == []
+
+
 _CHILD = """
 import json, sys
 import numpy as np
