@@ -69,6 +69,8 @@ def fmu_digest(n_agents: int) -> str:
     for name in ("core.py", "slave_template.py", "build.py", "status_shim.c", "kernel.c"):
         h.update((HERE / name).read_bytes())
     h.update(f"N={n_agents};v={_version()}".encode())
+    # The kernel in the FMU is compiled for this interpreter: another one gets its own FMU from the cache.
+    h.update(f";ext={sysconfig.get_config_var('EXT_SUFFIX')}".encode())
     try:
         import pythonfmu
 
