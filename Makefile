@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml controller_fmu/kernel.c
 	$(BIN)/python -m pip install -q --upgrade pip
 	rm -f controller_fmu/_kernel.*.so
 	$(BIN)/python -m pip install -q -e '.[test]'
+	@ls controller_fmu/_kernel.*.so >/dev/null 2>&1 || echo "make: controller_fmu/kernel.c did not compile" \
+	  "(see: $(BIN)/python -m pip install -v -e .); the controller core runs in Python"
 	touch $(STAMP)
 
 # Build the controller FMU, run the paper's first example through it, write CSV and figures.
