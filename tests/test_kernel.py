@@ -1,4 +1,5 @@
 """The compiled kernel (controller_fmu/kernel.c) against the Python code it replaces: the same bits.
+(How it is built and found, in-process and in the FMU: test_kernel_build.py.)
 
 Each test runs the same inputs through the controller with the kernel and without it (the
 flat-list Python code, and the (N, d) array code), and compares the outputs byte for byte.
@@ -6,6 +7,7 @@ flat-list Python code, and the (N, d) array code), and compares the outputs byte
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -19,6 +21,8 @@ H = 1e-3
 
 @pytest.fixture
 def kernel():
+    if os.environ.get("COOPCL_KERNEL", "1") == "0":
+        pytest.skip("COOPCL_KERNEL=0: the kernel is switched off on purpose")
     assert core._kernel is not None, "controller_fmu._kernel is not built: the install should have compiled it"
     return core._kernel
 
