@@ -557,7 +557,14 @@ static PyObject* step(PyObject* module, PyObject* const* args, Py_ssize_t nargs)
         if (rc) {  /* some stack may change: CLController._candidate decides, as without the kernel */
             PyObject* thc_list = PyList_New(d + 1);
             if (thc_list == NULL) goto done;
-            for (Py_ssize_t j = 0; j <= d; j++) PyList_SET_ITEM(thc_list, j, PyFloat_FromDouble(thc[j]));
+            for (Py_ssize_t j = 0; j <= d; j++) {
+                PyObject* x = PyFloat_FromDouble(thc[j]);
+                if (x == NULL) {
+                    Py_DECREF(thc_list);
+                    goto done;
+                }
+                PyList_SET_ITEM(thc_list, j, x);
+            }
             PyObject* tt = PyFloat_FromDouble(t);
             PyObject* r = tt ? PyObject_CallMethodObjArgs(self, attr[A_CANDIDATE], tt, cum, old, thc_list, NULL) : NULL;
             Py_XDECREF(tt);
