@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 
 # The install compiles kernel.c into controller_fmu/_kernel*.so (optional: without it the core runs in
 # Python), so a change to kernel.c reinstalls. The old .so goes first: a failed compile must not leave it.
-$(STAMP): pyproject.toml controller_fmu/kernel.c
+$(STAMP): pyproject.toml setup.py controller_fmu/kernel.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	rm -f controller_fmu/_kernel.*.so

@@ -254,8 +254,8 @@ def main(argv=None) -> int:
               f"{r['core_us']:.1f} | {r['boundary_us']:.1f} ({100 * r['boundary_us'] / r['step_us']:.0f} %) | "
               f"{r['log_us']:.2f} | {other:.1f} | {r['full_inprocess_s']:.3f} | {r['bare_pybullet_us']:.1f} | "
               f"{r['step_us'] / r['bare_pybullet_us']:.2f} | {r['step_us'] / r['N']:.2f} |")
-    print(f"\ncore µs/step, compiled kernel / Python on lists / Python on arrays (in-process kernel: "
-          f"{core._kernel.__name__ if core._kernel else 'none'}): " + ", ".join(
+    print(f"\ncore µs/step, compiled kernel / Python on lists / Python on arrays (in-process: "
+          f"{core.arithmetic()}): " + ", ".join(
               f"N = {r['N']}: {r['core_kernel_us']:.1f} / {r['core_lists_us']:.1f} / {r['core_arrays_us']:.1f}"
               for r in rows))
     by_n = {r["N"]: r for r in rows}

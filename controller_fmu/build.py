@@ -46,7 +46,7 @@ INNER_LIBRARY = "pythonfmu-export.so"  # pythonfmu's binary, beside the shim (na
 # The line of core.py that names the compiled kernel's module; the FMU's copy names its own.
 KERNEL_LINE = '_KERNEL_MODULE = "controller_fmu._kernel"'
 # No FP contraction (FMA) and no fast-math: the kernel must give the bits of core.py's Python floats.
-# The same flags as pyproject.toml's ext-modules.
+# setup.py compiles the installed kernel with these too.
 KERNEL_FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
 
 

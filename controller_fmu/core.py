@@ -32,7 +32,8 @@ DEFAULT_K = 150.0  # N s/m, the paper's K_i = diag(150, 150, 150)
 DEFAULT_AGENT_MASS = 0.75  # kg, the paper's m_i
 # From this many agents on, the per-step agent arithmetic runs on (N, d) numpy arrays instead of
 # flat lists of floats: measured crossover of the two (bench/README.md). Results do not depend on
-# it: both evaluate the same operations in the same order (tests/test_core.py).
+# it: both evaluate the same operations in the same order (tests/test_kernel.py). With the compiled
+# kernel the lists are used for any N.
 VECTOR_MIN_AGENTS = 10
 
 # The compiled kernel (kernel.c): the same per-step arithmetic in C, the same bits. Built when
@@ -43,19 +44,30 @@ _KERNEL_ABI = 3
 
 
 def _load_kernel():
+    """(the kernel module, '') or (None, why it is not used)."""
     import importlib
     import os
 
     if os.environ.get("COOPCL_KERNEL", "1") == "0":
-        return None
+        return None, "COOPCL_KERNEL=0"
     try:
         mod = importlib.import_module(_KERNEL_MODULE)
-    except ImportError:
-        return None
-    return mod if getattr(mod, "ABI", None) == _KERNEL_ABI else None
+    except ImportError as exc:  # not built, or (in an FMU) not for this interpreter
+        return None, f"cannot import {_KERNEL_MODULE}: {exc}"
+    abi = getattr(mod, "ABI", None)
+    if abi != _KERNEL_ABI:
+        return None, f"{_KERNEL_MODULE} has ABI {abi!r}, the core needs {_KERNEL_ABI!r}"
+    return mod, ""
 
 
-_kernel = _load_kernel()
+_kernel, _kernel_missing = _load_kernel()
+
+
+def arithmetic() -> str:
+    """Which arithmetic runs the per-step core: the compiled kernel, or Python and why."""
+    if _kernel is not None:
+        return f"compiled kernel {_kernel.__name__}"
+    return f"Python (no compiled kernel: {_kernel_missing or 'switched off'})"
 
 
 class ConfigError(ValueError):
@@ -235,13 +247,17 @@ class CLController:
     ``[t, t + h)`` and the estimates they were computed from, i.e. the
     estimates at ``t``. It then advances the estimator state to ``t + h``.
 
-    Speed (bench/README.md): for a few agents, the agents' per-step arithmetic works on
-    flat Python lists of floats, agent-major (entry ``i d + j`` is agent i, axis j), in
-    one pass per stage, because for arrays of 3 to 30 numbers numpy's fixed cost per call
-    is larger than the arithmetic. From ``VECTOR_MIN_AGENTS`` on, the same operations
-    run in the same order on (N, d) numpy arrays, which is cheaper for many agents and
-    gives the same bits. The history stacks, which change a few times a second, and the
-    payload's 4 x 4 update are numpy.
+    Speed (bench/README.md, docs/decisions.md "How the arithmetic is evaluated"): the
+    agents' per-step state lives on flat Python lists of floats, agent-major (entry
+    ``i d + j`` is agent i, axis j). When the compiled kernel (kernel.c) is there, one C
+    call per step does the arithmetic of every step on those lists, the payload update
+    included. Without it, the Python code below does the same operations in the same
+    order, one pass per stage (for arrays of 3 to 30 numbers numpy's fixed cost per call
+    is larger than the arithmetic), and from ``VECTOR_MIN_AGENTS`` agents on it does them
+    on (N, d) numpy arrays instead, which is cheaper for many agents. All three give the
+    same bits. What changes a history stack (a few times a second) is numpy, in Python.
+    The estimates may be updated in place: read ``theta_c_hat`` after a step, do not
+    keep it.
     """
 
     def __init__(self, config: ControllerConfig):
@@ -345,14 +361,12 @@ class CLController:
         c = self.config
         if _kernel is not None and not self._vector:  # the same step in C (kernel.c), the same bits
             cl_active = bool(c.cl_enabled and t >= c.t_collect - 1e-9 * h)
-            xsum = _kernel.step(self, t, u, self.theta_c_hat, cl_active)
-            if xsum is not True:  # the payload update is left to Python, or u was refused
-                if type(xsum) is not list:
-                    xsum = self._kernel_retry(t, u, xsum, cl_active)
-                if xsum is not True:
-                    self.cl_active = cl_active
-                    self._update_payload(xsum)
+            done = _kernel.step(self, t, u, self.theta_c_hat, cl_active)
+            if done is None or done is NotImplemented:  # u refused, nothing changed
+                done = self._kernel_retry(t, u, done, cl_active)
             self.cl_active = cl_active
+            if done is not True:  # sum_i xi_i: the payload update is left to Python (Gamma_c^-1 at its floor)
+                self._update_payload(done)
             self._k += 1
             return self._out_arr
         ul = self._check_input(u)
@@ -418,15 +432,15 @@ class CLController:
             raise ValueError(f"input: non-finite value in {_first_bad(np.asarray(ul), self.n)}")
         return ul
 
-    def _kernel_retry(self, t: float, u, refused, cl_active: bool) -> list:
-        """The kernel refused ``u`` and changed nothing: not n_inputs contiguous float64s
-        (NotImplemented), or a non-finite value (None)."""
+    def _kernel_retry(self, t: float, u, refused, cl_active: bool):
+        """The kernel refused ``u`` and changed nothing: a non-finite value (None), or not n_inputs
+        contiguous float64s (NotImplemented). Raise as the Python code does, or step on the converted input."""
         if refused is None:
             self._check_input(u)  # raises, naming the signal
-        xsum = _kernel.step(self, t, np.array(self._check_input(u), dtype=float), self.theta_c_hat, cl_active)
-        if xsum is not True and type(xsum) is not list:  # pragma: no cover - _check_input accepted it
-            raise RuntimeError(f"controller kernel refused a checked input ({xsum!r})")
-        return xsum
+        done = _kernel.step(self, t, np.array(self._check_input(u), dtype=float), self.theta_c_hat, cl_active)
+        if done is None or done is NotImplemented:  # pragma: no cover - _check_input accepted it
+            raise RuntimeError(f"controller kernel refused a checked input ({done!r})")
+        return done
 
     def _agents_scalar(self, ul: list, fd: list, w_prev: float, w_cur: float, w_rect: float):
         """The agents' part of a step, one pass over the flat lists: control law (12) and outputs,

@@ -32,7 +32,6 @@ instantiation, with status fmi2OK in the category ``logDebug``.
 """
 import _ctypes
 import ctypes
-import importlib
 import os
 import sys
 
@@ -54,28 +53,8 @@ MODEL_IDENTIFIER = "@MODEL_NAME@"
 DEBUG_CATEGORY = "logDebug"
 
 
-def _kernel_report():
-    """One line saying which arithmetic the core runs: its compiled kernel, or Python and why."""
-    kernel = getattr(core, "_kernel", None)
-    if kernel is not None:
-        return f"controller core: compiled kernel {kernel.__name__}"
-    name = getattr(core, "_KERNEL_MODULE", None)
-    if name is None:
-        why = "this core has no kernel hook"
-    elif os.environ.get("COOPCL_KERNEL", "1") == "0":
-        why = "COOPCL_KERNEL=0"
-    else:
-        try:
-            mod = importlib.import_module(name)
-        except ImportError as exc:  # not in resources/ for this interpreter (another Python version, not Linux)
-            why = f"cannot import {name}: {exc}"
-        else:
-            why = f"{name} has ABI {getattr(mod, 'ABI', None)!r}, the core needs {getattr(core, '_KERNEL_ABI', None)!r}"
-    return f"controller core: Python (no compiled kernel: {why})"
-
-
-# Worked out once, when the FMU's modules are imported (the core loads its kernel then); logged per instance.
-KERNEL_REPORT = _kernel_report()
+# Worked out when the FMU's modules are imported (the core loads its kernel then); logged per instance.
+KERNEL_REPORT = f"controller core: {core.arithmetic()}"
 
 
 def _attach_to_shim(resources, real, n_in, n_out):

@@ -7,7 +7,6 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import tomllib
 import zipfile
 from pathlib import Path
 
@@ -43,12 +42,12 @@ def test_the_install_built_the_kernel_and_the_core_uses_it():
 
 
 def test_install_and_fmu_compile_the_kernel_with_the_same_strict_flags():
-    """No FMA contraction, no fast-math, in both places (the kernel must give Python's bits)."""
-    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    (ext,) = cfg["tool"]["setuptools"]["ext-modules"]
-    assert ext["name"] == "controller_fmu._kernel" and ext["sources"] == ["controller_fmu/kernel.c"]
-    assert ext["optional"] is True  # no compiler, or a compile error: the install still succeeds
-    assert ext["extra-compile-args"] == build.KERNEL_FLAGS
+    """No FMA contraction, no fast-math, in both places (the kernel must give Python's bits): setup.py
+    takes build.py's flags, which the FMU build uses."""
+    text = (ROOT / "setup.py").read_text()
+    assert "from controller_fmu.build import KERNEL_FLAGS" in text
+    assert re.search(r'Extension\("controller_fmu\._kernel", sources=\["controller_fmu/kernel\.c"\], optional=True,'
+                     r'\s*extra_compile_args=KERNEL_FLAGS\)', text)
     assert {"-ffp-contract=off", "-fno-fast-math"} <= set(build.KERNEL_FLAGS)
 
 
