@@ -11,6 +11,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import controller_fmu.core as core
 from controller_fmu.core import CLController, ControllerConfig
@@ -36,10 +38,12 @@ def _run(monkeypatch, form, cfg, steps, inputs=excited_inputs, hook=None):
         ctl = CLController(cfg)
         assert ctl._vector == (form == "arrays")
         out = []
+        ctl.trace = []  # the change detector's state after every step (it shows in the outputs only later)
         for k in range(steps):
             if hook is not None:
                 hook(k, ctl)
             out.append(ctl.step(k * H, H, inputs(cfg.n_agents, k * H)).copy())
+            ctl.trace.append((ctl.change_armed, ctl._consistent_since, ctl._mismatch_since, ctl.stack_purges))
     return np.array(out), ctl
 
 
@@ -141,3 +145,55 @@ def test_kernel_takes_any_input_the_python_code_takes_and_refuses_the_same(monke
         ctl.step(H, H, u[:-1].tolist())
     after = ctl.get_state()  # a refused input changes nothing
     assert core.state_to_bytes(after) == core.state_to_bytes(before)
+
+
+@pytest.fixture(scope="module")
+def recorded_inputs():
+    """The controller's inputs over 5 s of the closed loop of paper example 1 (N = 2): data that the
+    stacks' screens and the change detector see in a real run, where most windows change nothing
+    (excited_inputs, which no payload explains, churn the stacks at almost every step)."""
+    from orchestrator.master import controller_config, plant_config
+    from orchestrator.profiles import make_profile
+    from orchestrator.scenario import load_scenario
+    from plant.world import PointMassPlant
+
+    scn = load_scenario("paper-example-1")
+    ctl, plant = CLController(controller_config(scn)), PointMassPlant(plant_config(scn))
+    vd_of = make_profile(scn["desired_velocity"])
+    U = np.zeros((5000, 24))  # the change detector arms at 3.95 s with the default parameters
+    try:
+        for k, u in enumerate(U):
+            u[:3] = vd_of(k * H)
+            a = u[3:21].reshape(2, 3, 3)
+            a[:, 0], a[:, 1], a[:, 2] = plant.pos[:2], plant.vel[:2], plant.contact_forces()
+            u[21:] = plant.vel[2]
+            plant.advance(ctl.step(k * H, H, u)[:18].reshape(2, 3, 3)[:, 0])
+    finally:
+        plant.close()
+    return U
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(dimension=st.sampled_from([2, 3]), quadrature=st.sampled_from(["trapezoid", "rectangle"]),
+       stack_size=st.integers(1, 12), window_steps=st.integers(1, 150), dwell_steps=st.integers(0, 100),
+       t_collect=st.sampled_from([0.0, 0.3, 1.0]), cl_enabled=st.booleans(),
+       change_rel=st.sampled_from([0.0, 0.05, 0.5]), change_abs=st.sampled_from([0.0, 0.1, 1.0]),
+       change_arm_time=st.sampled_from([0.0, 0.2, 1.0]), change_window=st.sampled_from([0.0, 0.01, 0.1]),
+       gamma_max=st.sampled_from([1.5e3, 1e8]), noise=st.sampled_from([0.0, 1e-3, 0.05]), seed=st.integers(0, 2 ** 16))
+def test_kernel_gives_the_bits_of_the_python_code_for_any_configuration(
+        monkeypatch, kernel, recorded_inputs, dimension, quadrature, stack_size, window_steps, dwell_steps,
+        t_collect, cl_enabled, change_rel, change_abs, change_arm_time, change_window, gamma_max, noise, seed):
+    """Random parameters (a one-point stack, a one-step window, no dwell time, Gamma at its bound, CL off,
+    change detection from hair-trigger to off) on the recorded inputs of a real run, with sensor noise
+    of up to 5 cm/s and 0.05 N: the kernel and the Python code agree bit for bit."""
+    rng = np.random.default_rng(seed)
+    U = recorded_inputs + rng.normal(0.0, noise, recorded_inputs.shape)
+    cfg = dict(n_agents=2, dimension=dimension, quadrature=quadrature, stack_size=stack_size, tau=window_steps * H,
+               dwell_time=dwell_steps * H, t_collect=t_collect, cl_enabled=cl_enabled, change_rel=change_rel,
+               change_abs=change_abs, change_arm_time=change_arm_time, change_window=change_window,
+               gamma_max=gamma_max, agent_mass=list(rng.uniform(0.5, 1.0, 2)), K=list(rng.uniform(100.0, 200.0, 2)))
+    replay = lambda n, t: U[int(round(t / H))]  # noqa: E731
+    a, ka = _run(monkeypatch, "kernel", ControllerConfig(**cfg), len(U), inputs=replay)
+    b, kb = _run(monkeypatch, "lists", ControllerConfig(**cfg), len(U), inputs=replay)
+    assert a.tobytes() == b.tobytes()
+    assert ka.trace == kb.trace
