@@ -887,6 +887,8 @@ class CLController:
 def _cholesky_solve(a: list, b: list, p: int) -> list:
     """x with A x = b, A symmetric positive definite (p x p, row-major; only its lower triangle is
     read), by Cholesky A = L L^T. Every sum runs left to right from its first term, as in kernel.c."""
+    if p == 4:
+        return _cholesky_solve4(a, b)
     L = []  # rows of L, each as long as its index + 1
     for i in range(p):
         row = a[i * p:i * p + i + 1]
@@ -914,6 +916,35 @@ def _cholesky_solve(a: list, b: list, p: int) -> list:
             s -= L[k][i] * x[k]
         x[i] = s / L[i][i]
     return x
+
+
+def _cholesky_solve4(a: list, b: list) -> list:
+    """``_cholesky_solve`` for p = 4 (the 3-D payload), written out: the same operations in the same
+    order, a quarter of the time in Python."""
+    sqrt, nan = math.sqrt, math.nan
+    s = a[0]
+    l00 = sqrt(s) if s >= 0.0 else nan
+    l10 = a[4] / l00
+    s = a[5] - l10 * l10
+    l11 = sqrt(s) if s >= 0.0 else nan
+    l20 = a[8] / l00
+    l21 = (a[9] - l20 * l10) / l11
+    s = (a[10] - l20 * l20) - l21 * l21
+    l22 = sqrt(s) if s >= 0.0 else nan
+    l30 = a[12] / l00
+    l31 = (a[13] - l30 * l10) / l11
+    l32 = ((a[14] - l30 * l20) - l31 * l21) / l22
+    s = ((a[15] - l30 * l30) - l31 * l31) - l32 * l32
+    l33 = sqrt(s) if s >= 0.0 else nan
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = ((b[2] - l20 * y0) - l21 * y1) / l22
+    y3 = (((b[3] - l30 * y0) - l31 * y1) - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = ((y1 - l21 * x2) - l31 * x3) / l11
+    x0 = (((y0 - l10 * x1) - l20 * x2) - l30 * x3) / l00
+    return [x0, x1, x2, x3]
 
 
 _STATE_FORMAT = 1
