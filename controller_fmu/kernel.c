@@ -145,7 +145,7 @@ static int get_buffer(PyObject* obj, Py_buffer* view, Py_ssize_t len, int writab
  * detector (then CLController._candidate runs), 0 when it certainly changes nothing: the screens of
  * _candidate and _detect_change, evaluated exactly as there. -1 on error. */
 static int needs_candidate(PyObject* self, const double* K, double t, PyObject* cum, PyObject* old,
-                           const double* thc, Py_ssize_t n, Py_ssize_t d, int cl_old) {
+                           const double* thc, const double* grav, Py_ssize_t n, Py_ssize_t d, int cl_old) {
     const Py_ssize_t nd = n * d, row_len = 3 * nd + 2 * d + 1;
     const double due = K[K_DUE];
     int filling = get_bool(self, A_AGENTS_FILLING);
@@ -181,18 +181,15 @@ static int needs_candidate(PyObject* self, const double* K, double t, PyObject* 
     const double tau_w = getd(cum, row_len - 1) - getd(old, row_len - 1);
     double a[MAX_D], r2 = 0.0, p2 = 0.0;
     {
-        PyObject* grav = get_list(self, A_GRAV_L, d);
-        if (grav == NULL) return -1;
         const double mass = thc[d];
         for (Py_ssize_t j = 0; j < d; j++) {
             const double pc = getd(cum, o_pc + j) - getd(old, o_pc + j);
-            const double aj = (getd(cum, o_dv + j) - getd(old, o_dv + j)) + tau_w * getd(grav, j);
+            const double aj = (getd(cum, o_dv + j) - getd(old, o_dv + j)) + tau_w * grav[j];
             const double r = pc - tau_w * thc[j] - mass * aj;
             r2 += r * r;
             p2 += pc * pc;
             a[j] = aj;
         }
-        Py_DECREF(grav);
     }
     /* _detect_change changes nothing when: armed and the mismatch is within the threshold with no
      * mismatch stretch open; not armed, consistent, inside a stretch that has not yet lasted
@@ -552,7 +549,7 @@ static PyObject* step(PyObject* module, PyObject* const* args, Py_ssize_t nargs)
             PyErr_SetString(PyExc_TypeError, "kernel: every row of _ring must be a list like _cum");
             goto done;
         }
-        int rc = needs_candidate(self, K, t, cum, old, thc, n, d, cl_old);
+        int rc = needs_candidate(self, K, t, cum, old, thc, g_l, n, d, cl_old);
         if (rc < 0) goto done;
         if (rc) {  /* some stack may change: CLController._candidate decides, as without the kernel */
             PyObject* thc_list = PyList_New(d + 1);
