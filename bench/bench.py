@@ -209,7 +209,7 @@ def bench_full(scn, tmp: Path, controller: str, loop: str = "") -> float:
     old = os.environ.get("COOPCL_LOOP")
     os.environ["COOPCL_LOOP"] = loop
     try:
-        res = run_scenario(scn, tmp / f"full_{controller}", controller=controller)
+        res = run_scenario(scn, tmp / f"full_{controller}", controller=controller, overwrite=True)
     finally:
         if old is None:
             os.environ.pop("COOPCL_LOOP")
