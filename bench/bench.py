@@ -450,7 +450,8 @@ def bench_quadrotors(team_sizes: list, duration: float, repeat: int, tmp: Path) 
 
 
 # ------------------------------------------------------------------ the physics floor
-FLOOR_CASES = [(2, "point"), (8, "point"), (32, "point"), (2, "quadrotor")]
+# (N, vehicle, physics substeps: None for the scenario's own; paper example 1 also at 1, the step as Bullet's)
+FLOOR_CASES = [(2, "point", None), (8, "point", None), (32, "point", None), (2, "quadrotor", None), (2, "point", 1)]
 
 
 def bench_floor(plant, steps: int) -> float:
@@ -486,8 +487,10 @@ def floor_rows(duration: float, repeat: int, tmp: Path) -> list:
 
     med = statistics.median
     rows = []
-    for n, vehicle in FLOOR_CASES:
+    for n, vehicle, substeps in FLOOR_CASES:
         scn = quad_scenario(n, duration) if vehicle == "quadrotor" else scenario(n, duration)
+        if substeps is not None:
+            scn = scn.replace(physics_substeps=substeps)
         steps = int(round(duration / scn["step"]))
         cached_fmu(n)
         plant = make_plant(scn)
@@ -499,7 +502,9 @@ def floor_rows(duration: float, repeat: int, tmp: Path) -> list:
                 walls_python.append(bench_full(scn, tmp, "fmu", loop="python"))
                 floors.append(bench_floor(plant, steps * scn["physics_substeps"]))
         plant.close()
-        r = {"N": n, "vehicle": vehicle, "cosim_us": 1e6 * med(walls) / (steps + 1), "floor_us": med(floors),
+        # The floor per communication step: its physics steps (physics_substeps of them) at the floor's cost each.
+        r = {"N": n, "vehicle": vehicle, "substeps": scn["physics_substeps"],
+             "cosim_us": 1e6 * med(walls) / (steps + 1), "floor_us": med(floors) * scn["physics_substeps"],
              "cosim_python_us": 1e6 * med(walls_python) / (steps + 1)}
         r["ratio"] = r["cosim_us"] / r["floor_us"]
         r["ratio_python"] = r["cosim_python_us"] / r["floor_us"]
@@ -512,11 +517,12 @@ def floor_rows(duration: float, repeat: int, tmp: Path) -> list:
 
 def print_floor(rows: list) -> None:
     print("\nThe physics floor (bench/floor.c: the same bodies, the same Bullet C API calls, nothing else):\n")
-    print("| N | vehicle | co-simulation µs/step (FMU, C loop) | the same, Python loop | floor µs/step | "
-          "co-simulation / floor: C loop | Python loop |")
-    print("|---|---|---|---|---|---|---|")
+    print("| N | vehicle | physics substeps | co-simulation µs/step (FMU, C loop) | the same, Python loop | "
+          "floor µs/step | co-simulation / floor: C loop | Python loop |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['N']} | {r['vehicle']} | {r['cosim_us']:.1f} | {r['cosim_python_us']:.1f} | {r['floor_us']:.1f} | "
+        print(f"| {r['N']} | {r['vehicle']} | {r['substeps']} | {r['cosim_us']:.1f} | {r['cosim_python_us']:.1f} | "
+              f"{r['floor_us']:.1f} | "
               f"{r['ratio']:.2f} | {r['ratio_python']:.2f} |")
 
 
