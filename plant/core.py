@@ -28,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CCore", "plant_path", "load", "contact_forces", "PATH_ENV"]
+__all__ = ["CCore", "plant_path", "load", "load_mujoco", "mujoco_path", "contact_forces", "PATH_ENV"]
 
 HERE = Path(__file__).resolve().parent
 SOURCES, HEADERS = ("plantcore.c",), ("plantcore.h",)
 PATH_ENV = "COOPCL_PLANT"  # "reference": the numpy reference even where the C core runs
 API_VERSION = 202010061  # plantcore.h's PLANTCORE_API_VERSION: the Bullet headers its declarations follow
-ABI = 1  # plantcore.h's PLANTCORE_ABI
+ABI = 2  # plantcore.h's PLANTCORE_ABI
 PYTHON_ONLY = ("flight", "contact")  # spec entries for the reference alone (its FlightController, ContactLaw)
 _KINDS = {b"i": ctypes.c_int, b"d": ctypes.c_double, b"p": ctypes.c_void_p}
 
@@ -68,14 +68,8 @@ def _params_type(lib: ctypes.CDLL) -> type[ctypes.Structure]:
 
 
 @functools.lru_cache(maxsize=1)
-def load() -> tuple[tuple | None, str]:
-    """((the library, its params structure, its law and vehicle codes), why) or (None, why not)."""
-    if os.environ.get(PATH_ENV, "") == "reference":
-        return None, f"{PATH_ENV}=reference"
-    from .world import pybullet
-
-    if pybullet.getAPIVersion() != API_VERSION:
-        return None, f"pybullet's Bullet API {pybullet.getAPIVersion()} is not the {API_VERSION} plantcore.h declares"
+def _library() -> tuple[ctypes.CDLL | None, str]:
+    """(the core's library, compiled on first use, its file name) or (None, why not): no engine bound yet."""
     try:
         from coopcl.controller_fmu.build import BuildError, cached_library
     except ImportError as exc:  # pragma: no cover - a broken install
@@ -84,11 +78,92 @@ def load() -> tuple[tuple | None, str]:
         path = cached_library("coopcl_plantcore", [HERE / s for s in SOURCES], [HERE / h for h in HEADERS])
     except (BuildError, OSError) as exc:  # no compiler at all, or it failed
         return None, f"the C core did not compile: {str(exc).splitlines()[0]}"
-    lib = ctypes.CDLL(str(path))
+    return ctypes.CDLL(str(path)), path.name
+
+
+@functools.lru_cache(maxsize=1)
+def load() -> tuple[tuple | None, str]:
+    """((the library, its params structure, its law and vehicle codes), why) or (None, why not)."""
+    if os.environ.get(PATH_ENV, "") == "reference":
+        return None, f"{PATH_ENV}=reference"
+    from .world import pybullet
+
+    if pybullet.getAPIVersion() != API_VERSION:
+        return None, f"pybullet's Bullet API {pybullet.getAPIVersion()} is not the {API_VERSION} plantcore.h declares"
+    lib, name = _library()
+    if lib is None:
+        return None, name
     loaded, why = bind(lib)
     if loaded is None:
         return None, why
-    return loaded, f"C core ({path.name}, pybullet's exported Bullet C API)"
+    return loaded, f"C core ({name}, pybullet's exported Bullet C API)"
+
+
+def _libmujoco():
+    """The mujoco package's own libmujoco (the file its Python extension links), or None."""
+    import mujoco
+
+    here = Path(mujoco.__file__).resolve().parent
+    for pattern in ("libmujoco.so.*", "libmujoco.*.dylib", "libmujoco.dylib", "mujoco.dll"):
+        found = sorted(here.glob(pattern))
+        if found:
+            return found[0]
+    return None
+
+
+@functools.lru_cache(maxsize=1)
+def load_mujoco() -> tuple[tuple | None, str]:
+    """As :func:`load`, with MuJoCo's functions bound (looked up by name in the mujoco package's libmujoco) instead
+    of Bullet's: the core of a MuJoCo plant, or (None, why not). Needs no pybullet."""
+    if os.environ.get(PATH_ENV, "") == "reference":
+        return None, f"{PATH_ENV}=reference"
+    import mujoco
+
+    path = _libmujoco()
+    if path is None:
+        return None, f"no libmujoco beside the mujoco {mujoco.__version__} package"
+    lib, name = _library()
+    if lib is None:
+        return None, name
+    if lib.plantcore_abi() != ABI:
+        return None, "a build of another plantcore.c"
+    mj = ctypes.CDLL(str(path))  # the loaded library (dlopen of a loaded path returns it)
+    names = _names(lib, "plantcore_mj_names")
+    addresses = (ctypes.c_void_p * len(names))()
+    for i, fn in enumerate(names):
+        try:
+            addresses[i] = ctypes.cast(getattr(mj, fn), ctypes.c_void_p).value
+        except AttributeError:
+            return None, f"{path.name} does not export {fn}"
+    mj.mj_version.restype = ctypes.c_int
+    if mj.mj_version() != mujoco.mj_version():
+        return None, f"{path.name} is MuJoCo {mj.mj_version()}, the bindings' {mujoco.mj_version()}"
+    try:
+        params = _params_type(lib)
+    except ValueError as exc:
+        return None, str(exc)
+    if lib.plantcore_bind_mujoco(addresses) != 0:
+        return None, "the MuJoCo functions could not be bound"
+    _signatures(lib, params)
+    lib.plantcore_set_model.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int]
+    return (lib, params, *_codes(lib)), f"C core ({name}, MuJoCo {mujoco.__version__}'s exported C API)"
+
+
+def mujoco_path(contact) -> tuple[bool, str]:
+    """As :func:`plant_path`, for a MuJoCo plant."""
+    loaded, why = load_mujoco()
+    if loaded is None:
+        return False, why
+    if contact.name not in loaded[2] or type(contact).__module__ != __package__ + ".contact":
+        return False, f"the {contact.name!r} contact law is not in plantcore.c"
+    return True, why
+
+
+def _codes(lib: ctypes.CDLL) -> tuple[dict, dict]:
+    """The library's law and vehicle codes by name."""
+    laws = {name: i for i, name in enumerate(_names(lib, "plantcore_law_names"))}
+    vehicles = {name: i for i, name in enumerate(_names(lib, "plantcore_vehicle_names"))}
+    return laws, vehicles
 
 
 def bind(lib: ctypes.CDLL) -> tuple[tuple | None, str]:
@@ -112,6 +187,11 @@ def bind(lib: ctypes.CDLL) -> tuple[tuple | None, str]:
             return None, f"pybullet does not export {name}"
     if lib.plantcore_bind(addresses) != 0:
         return None, "the Bullet functions could not be bound"
+    _signatures(lib, params)
+    return (lib, params, *_codes(lib)), ""
+
+
+def _signatures(lib: ctypes.CDLL, params: type[ctypes.Structure]) -> None:
     lib.plantcore_new.restype = ctypes.c_void_p
     lib.plantcore_new.argtypes = [ctypes.POINTER(params), ctypes.c_char_p, ctypes.c_int]
     lib.plantcore_free.argtypes = [ctypes.c_void_p]
@@ -125,9 +205,6 @@ def bind(lib: ctypes.CDLL) -> tuple[tuple | None, str]:
     lib.plantcore_dynamics.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(ctypes.c_double)]
     lib.plantcore_reset_body.argtypes = [ctypes.c_void_p, ctypes.c_int] + [ctypes.POINTER(ctypes.c_double)] * 4
     lib.plantcore_contact_forces.argtypes = [ctypes.POINTER(params), ctypes.c_int] + [ctypes.c_void_p] * 3
-    laws = {name: i for i, name in enumerate(_names(lib, "plantcore_law_names"))}
-    vehicles = {name: i for i, name in enumerate(_names(lib, "plantcore_vehicle_names"))}
-    return (lib, params, laws, vehicles), ""
 
 
 def plant_path(contact) -> tuple[bool, str]:
@@ -182,8 +259,14 @@ class CCore:
                 continue
             if name in ("law", "vehicle"):
                 value = (laws if name == "law" else vehicles)[value]
+            elif name == "engine":
+                value = _names(lib, "plantcore_engine_names").index(value)
             ctype = dict(params_type._fields_)[name]
-            if ctype is ctypes.c_void_p:
+            if ctype is ctypes.c_void_p and isinstance(value, bytes):  # MJB bytes
+                arr = ctypes.create_string_buffer(value, len(value))
+                keep.append(arr)
+                setattr(p, name, ctypes.cast(arr, ctypes.c_void_p))
+            elif ctype is ctypes.c_void_p:
                 arr = _doubles(value)
                 keep.append(arr)
                 setattr(p, name, ctypes.cast(arr, ctypes.c_void_p))

@@ -41,10 +41,11 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the install
     raise ImportError("the MuJoCo engine needs the mujoco package: pip install 'coopcl[mujoco]'") from exc
 
+from . import core as _core
 from .reference import ReferenceCore
 from .world import PointMassPlant
 
-__all__ = ["MuJoCoCore", "MuJoCoWorld", "MuJoCoPointPlant", "INTEGRATORS", "mujoco_version"]
+__all__ = ["MuJoCoCore", "MuJoCoCCore", "MuJoCoWorld", "MuJoCoPointPlant", "INTEGRATORS", "mujoco_version"]
 
 # [plant] integrator -> MuJoCo's: semi-implicit Euler, PyBullet's scheme (the default; see the module docstring),
 # or the classical Runge-Kutta method over each physics step with the applied forces held.
@@ -80,33 +81,99 @@ def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
         2.0 * (x * z - y * w) * a + 2.0 * (y * z + x * w) * b + (1.0 - 2.0 * (x * x + y * y)) * c])
 
 
-class MuJoCoCore(ReferenceCore):
-    """:class:`coopcl.plant.reference.ReferenceCore`'s interface and arithmetic on a MuJoCo model of the spec's bodies
-    (agents, then the payload), integrated by ``integrator`` (a key of :data:`INTEGRATORS`)."""
+def _free_bodies(spec: dict) -> list[bool]:
+    """Which bodies (agents, then the payload) turn, on a free joint: the quadrotors, and the payload when it is
+    free (plantcore.c's start_mujoco decides the same)."""
+    quad = spec["vehicle"] == "quadrotor"
+    return [quad] * spec["n"] + [bool(quad and spec["free_payload"])]
 
-    path = "mujoco"
 
-    def __init__(self, spec: dict, integrator: str = "euler"):
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
-        self.pb, self.spec = None, spec
-        self._arrays(spec)
-        n = self.n
-        # Which bodies turn (a free joint): the quadrotors, and the payload when it is free.
-        self.free = [self.quad] * n + [bool(self.quad and spec["free_payload"])]
-        x0 = np.asarray(spec["x0"], dtype=float).reshape(n + 1, 3)
-        names = [f"agent{i + 1}" for i in range(n)] + ["payload"]
-        inertia = [spec["quad_inertia"] if self.quad else None] * n + [spec["payload_inertia"] if self.quad else None]
-        bodies = "".join(_body_xml(name, float(m), J, free)
-                         for name, m, J, free in zip(names, self.mass, inertia, self.free))
-        xml = f"""<mujoco model="coopcl">
+def _model(spec: dict, integrator: str) -> mujoco.MjModel:
+    """The MJCF model of the spec's bodies (agents, then the payload), integrated by ``integrator`` (a key of
+    :data:`INTEGRATORS`)."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
+    n, quad = spec["n"], spec["vehicle"] == "quadrotor"
+    mass = [*map(float, spec["mass"]), float(spec["payload_mass"])]
+    names = [f"agent{i + 1}" for i in range(n)] + ["payload"]
+    inertia = [spec["quad_inertia"] if quad else None] * n + [spec["payload_inertia"] if quad else None]
+    bodies = "".join(_body_xml(name, m, J, free)
+                     for name, m, J, free in zip(names, mass, inertia, _free_bodies(spec)))
+    xml = f"""<mujoco model="coopcl">
   <option timestep="{spec['dt']!r}" gravity="0 0 {-spec['gravity']!r}" integrator="{INTEGRATORS[integrator]}">
     <flag contact="disable" constraint="disable"/>
   </option>
   <worldbody>
 {bodies}  </worldbody>
 </mujoco>"""
-        self.model = mujoco.MjModel.from_xml_string(xml)
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def _set_mass(model: mujoco.MjModel, body: int, mass: float) -> None:
+    """Body ``body``'s mass (0-based: agents, then the payload) in ``model``, with the derived constants that hold
+    it too (MuJoCo keeps the old one in its mass matrix until they are recomputed; a scratch MjData, so that
+    a plant's own state stays as it is)."""
+    model.body_mass[body + 1] = float(mass)
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+
+
+def _dynamics(model: mujoco.MjModel, body: int) -> tuple:
+    """(mass, inertia diagonal, the largest joint damping of its translations, of its rotations (None for a body
+    that does not turn))."""
+    m, b = model, body + 1
+    dofs = [d for d in range(m.nv) if m.dof_bodyid[d] == b]
+    damping = m.dof_damping[dofs]
+    return (float(m.body_mass[b]), tuple(float(x) for x in m.body_inertia[b]), float(damping[:3].max()),
+            float(damping[3:].max()) if len(dofs) > 3 else None)
+
+
+def _mjb(model: mujoco.MjModel) -> bytes:
+    """The model's MJB bytes (mj_saveModel to a buffer): what the C core loads its own copy from."""
+    buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buffer)
+    return buffer.tobytes()
+
+
+class MuJoCoCCore(_core.CCore):
+    """plantcore.c on MuJoCo's C API (:func:`coopcl.plant.core.load_mujoco`): the interface and the buffers of
+    :class:`coopcl.plant.core.CCore`, the C core's own copy of the model made here (``model``, kept for its
+    masses and damping), and :class:`MuJoCoCore`'s state conversions in C. The same bits as
+    :class:`MuJoCoCore` (tests/test_engines.py)."""
+
+    def __init__(self, spec: dict, integrator: str = "euler"):
+        self.model = _model(spec, integrator)
+        mjb, state = _mjb(self.model), mujoco.mjtState
+        super().__init__(dict(spec, engine="mujoco", mjb=mjb, mjb_size=len(mjb), mj_qpos=int(state.mjSTATE_QPOS),
+                              mj_qvel=int(state.mjSTATE_QVEL), mj_qfrc=int(state.mjSTATE_QFRC_APPLIED),
+                              mj_xfrc=int(state.mjSTATE_XFRC_APPLIED)), _core.load_mujoco()[0])
+
+    def set_mass(self, body: int, mass: float) -> None:
+        _set_mass(self.model, body, mass)
+        mjb = _mjb(self.model)
+        if self._lib.plantcore_set_model(self._handle, mjb, len(mjb)):
+            raise RuntimeError(f"the plant's C core: {self._lib.plantcore_error(self._handle).decode()}")
+        super().set_mass(body, mass)
+
+    def dynamics(self, body: int) -> tuple:
+        return _dynamics(self.model, body)
+
+    def close(self) -> None:
+        super().close()
+        self.model = None
+
+
+class MuJoCoCore(ReferenceCore):
+    """:class:`coopcl.plant.reference.ReferenceCore`'s interface and arithmetic on a MuJoCo model of the spec's bodies
+    (agents, then the payload), integrated by ``integrator`` (a key of :data:`INTEGRATORS`): the readable form of
+    :class:`MuJoCoCCore`, and the path where that cannot run."""
+
+    def __init__(self, spec: dict, integrator: str = "euler"):
+        self.pb, self.spec = None, spec
+        self._arrays(spec)
+        n = self.n
+        self.free = _free_bodies(spec)
+        x0 = np.asarray(spec["x0"], dtype=float).reshape(n + 1, 3)
+        self.model = _model(spec, integrator)
         self.data = mujoco.MjData(self.model)
         self.client = True
         # Per body its slices of qpos and qvel (a free joint: 7 and 6; three slides: 3 and 3).
@@ -147,20 +214,11 @@ class MuJoCoCore(ReferenceCore):
 
     # ---------------------------------------------------------------- the rest of the interface
     def set_mass(self, body: int, mass: float) -> None:
-        self.model.body_mass[body + 1] = float(mass)
-        # The model's derived constants hold the mass too (MuJoCo keeps the old one in its mass matrix until they
-        # are recomputed); a scratch MjData, so that the state stays as it is.
-        mujoco.mj_setConst(self.model, mujoco.MjData(self.model))
+        _set_mass(self.model, body, mass)
         self.mass[body] = float(mass)
 
     def dynamics(self, body: int) -> tuple:
-        """(mass, inertia diagonal, the largest joint damping of its translations, of its rotations (None for a body
-        that does not turn))."""
-        m, b = self.model, body + 1
-        dofs = [d for d in range(m.nv) if m.dof_bodyid[d] == b]
-        damping = m.dof_damping[dofs]
-        return (float(m.body_mass[b]), tuple(float(x) for x in m.body_inertia[b]), float(damping[:3].max()),
-                float(damping[3:].max()) if len(dofs) > 3 else None)
+        return _dynamics(self.model, body)
 
     def reset_body(self, body: int, position=None, orientation=None, velocity=None, angular_velocity=None) -> None:
         q, v = self.data.qpos[self._q[body]], self.data.qvel[self._v[body]]
@@ -195,14 +253,19 @@ class MuJoCoWorld:
         return cfg
 
     def _start(self, spec: dict, path: str | None) -> None:
-        if path not in (None, "mujoco"):
-            raise ValueError(f"the MuJoCo plant has one path, 'mujoco', got {path!r}")
+        """plantcore.c on MuJoCo's C API where it runs (:class:`MuJoCoCCore`), else :class:`MuJoCoCore`; ``path``
+        as for the PyBullet plants: None for that choice, "reference" for the numpy form, "c" for C or an error."""
+        if path not in (None, "c", "reference"):
+            raise ValueError(f"path must be None, 'c' or 'reference', got {path!r}")
         integrator = getattr(self.cfg, "integrator", "euler")
-        self.core = MuJoCoCore(spec, integrator)
+        use_c, self.path_reason = _core.mujoco_path(self.contact)
+        if path == "c" and not use_c:
+            raise RuntimeError(f"the plant's C core cannot run: {self.path_reason}")
+        if path == "reference":
+            use_c, self.path_reason = False, "asked for"
+        self.core = (MuJoCoCCore if use_c else MuJoCoCore)(spec, integrator)
         self.core_spec = spec
-        self.path = "mujoco"
-        self.path_reason = (f"MuJoCo {mujoco.__version__} ({INTEGRATORS[integrator]} integrator), the numpy "
-                            "reference's forces")
+        self.path = self.core.path
         self.wind = np.zeros(3)
 
     def provenance(self) -> dict:

@@ -35,9 +35,27 @@ PLANTCORE_EXPORT int plantcore_bind(void *const *addresses)
 
 PLANTCORE_EXPORT const plantcore_b3 *plantcore_api(void) { return bound ? &B3 : NULL; }
 
+/* ------------------------------------------------------------------ MuJoCo's functions, by name */
+PLANTCORE_EXPORT const char *const plantcore_mj_names[] = {PLANTCORE_MJ_FUNCTIONS(PLANTCORE_B3_NAME) NULL};
+
+static plantcore_mj MJ;
+static int mj_bound;
+
+PLANTCORE_EXPORT int plantcore_bind_mujoco(void *const *addresses)
+{
+    const int count = (int)(sizeof MJ / sizeof(void *));
+    for (int i = 0; i < count; i++)
+        if (addresses[i] == NULL)
+            return i + 1;
+    memcpy((void **)&MJ, addresses, sizeof MJ);
+    mj_bound = 1;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ the parameters' layout */
 PLANTCORE_EXPORT const char *const plantcore_law_names[] = {"linear", "quartic", "tether", NULL};
 PLANTCORE_EXPORT const char *const plantcore_vehicle_names[] = {"point", "quadrotor", NULL};
+PLANTCORE_EXPORT const char *const plantcore_engine_names[] = {"pybullet", "mujoco", NULL};
 
 #define FIELD(name, kind, count) {#name, kind, count, offsetof(plantcore_params, name)}
 PLANTCORE_EXPORT const plantcore_field plantcore_params_fields[] = {
@@ -50,6 +68,8 @@ PLANTCORE_EXPORT const plantcore_field plantcore_params_fields[] = {
     FIELD(A_inv, 'd', 16), FIELD(neg_k_R, 'd', 3), FIELD(k_W, 'd', 3), FIELD(w_lo, 'd', 1),
     FIELD(w_hi, 'd', 1), FIELD(d, 'd', 3), FIELD(mass, 'p', 1), FIELD(x0, 'p', 1), FIELD(r, 'p', 1),
     FIELD(C, 'p', 1), FIELD(b2c, 'p', 1), FIELD(omega0, 'p', 1), FIELD(thrust0, 'p', 1),
+    FIELD(engine, 'i', 1), FIELD(mjb, 'p', 1), FIELD(mjb_size, 'i', 1), FIELD(mj_qpos, 'i', 1),
+    FIELD(mj_qvel, 'i', 1), FIELD(mj_qfrc, 'i', 1), FIELD(mj_xfrc, 'i', 1),
     {NULL, 0, 0, 0}};
 
 PLANTCORE_EXPORT size_t plantcore_params_size(void) { return sizeof(plantcore_params); }
@@ -66,6 +86,12 @@ struct plantcore {
     double ground[2];         /* lowest altitude, m; body-substeps in contact */
     int n_sensors;
     char error[160];
+    /* MuJoCo: model, data, per body whether it has a free joint and where its coordinates start in qpos and
+     * qvel; qx: [qpos nq, qvel nv] as mj_getState gives them; applied: [qfrc_applied nv, xfrc_applied 6 nbody] */
+    mjModel_ *mjm;
+    mjData_ *mjd;
+    int *free, *qadr, *vadr, nq, nv, nbody;
+    double *qx, *applied;
 };
 
 static void fail(plantcore *c, const char *what)
@@ -85,9 +111,13 @@ static b3SharedMemoryStatusHandle submit(plantcore *c, b3SharedMemoryCommandHand
 /* ------------------------------------------------------------------ reading the state */
 /* One actual-state request per body (what pybullet's getBasePositionAndOrientation and getBaseVelocity
  * each make): q = position 3, quaternion 4; qdot = velocity 3, world angular velocity 3. */
+static int read_mujoco(plantcore *c);
+
 static int read_state(plantcore *c)
 {
     const int n = c->p.n;
+    if (c->p.engine == PLANTCORE_MUJOCO)
+        return read_mujoco(c);
     for (int b = 0; b <= n; b++) {
         const double *q = NULL, *qdot = NULL;
         b3SharedMemoryStatusHandle st = submit(c, B3.b3RequestActualStateCommandInit(c->client, c->bodies[b]));
@@ -105,6 +135,59 @@ static int read_state(plantcore *c)
             c->ground[0] = s[2];
     }
     return 0;
+}
+
+/* ------------------------------------------------------------------ MuJoCo's state (plant/mujoco_world.py) */
+/* R(q) v for a unit quaternion q = (w, x, y, z): mujoco_world._rotate, operation for operation. */
+static void rotate_wxyz(const double q[4], const double v[3], double out[3])
+{
+    const double w = q[0], x = q[1], y = q[2], z = q[3], a = v[0], b = v[1], cc = v[2];
+    out[0] = (1.0 - 2.0 * (y * y + z * z)) * a + 2.0 * (x * y - z * w) * b + 2.0 * (x * z + y * w) * cc;
+    out[1] = 2.0 * (x * y + z * w) * a + (1.0 - 2.0 * (x * x + z * z)) * b + 2.0 * (y * z - x * w) * cc;
+    out[2] = 2.0 * (x * z - y * w) * a + 2.0 * (y * z + x * w) * b + (1.0 - 2.0 * (x * x + y * y)) * cc;
+}
+
+/* qpos and qvel into the state in Bullet's conventions: a free joint's quaternion (w, x, y, z) as (x, y, z, w),
+ * its body angular velocity as the world one R w_body; a slide body level and not turning. */
+static int read_mujoco(plantcore *c)
+{
+    const int n = c->p.n;
+    MJ.mj_getState(c->mjm, c->mjd, c->qx, c->p.mj_qpos | c->p.mj_qvel);
+    for (int b = 0; b <= n; b++) {
+        const double *q = c->qx + c->qadr[b], *v = c->qx + c->nq + c->vadr[b];
+        double *s = c->state + STATE * b;
+        for (int j = 0; j < 3; j++)
+            s[j] = q[j], s[7 + j] = v[j];
+        if (c->free[b]) {
+            s[3] = q[4], s[4] = q[5], s[5] = q[6], s[6] = q[3];
+            rotate_wxyz(q + 3, v + 3, s + 10);
+        } else {
+            s[3] = 0.0, s[4] = 0.0, s[5] = 0.0, s[6] = 1.0;
+            s[10] = 0.0, s[11] = 0.0, s[12] = 0.0;
+        }
+        if (s[2] < c->ground[0])
+            c->ground[0] = s[2];
+    }
+    return 0;
+}
+
+/* The forces and torques of out (world frame, at the centres of mass) on the bodies, and one mj_step: a free
+ * body's in xfrc_applied (its row b + 1, after the world body), a slide body's force on its joints
+ * (qfrc_applied). Every other entry stays 0. */
+static void step_mujoco(plantcore *c)
+{
+    double *qfrc = c->applied, *xfrc = c->applied + c->nv;
+    for (int b = 0; b <= c->p.n; b++) {
+        const double *o = c->out + 6 * b;
+        if (c->free[b])
+            for (int j = 0; j < 6; j++)
+                xfrc[6 * (b + 1) + j] = o[j];
+        else
+            for (int j = 0; j < 3; j++)
+                qfrc[c->vadr[b] + j] = o[j];
+    }
+    MJ.mj_setState(c->mjm, c->mjd, c->applied, c->p.mj_qfrc | c->p.mj_xfrc);
+    MJ.mj_step(c->mjm, c->mjd);
 }
 
 /* ------------------------------------------------------------------ the contact laws (plant/contact.py) */
@@ -464,9 +547,10 @@ PLANTCORE_EXPORT int plantcore_advance(plantcore *c, int substeps)
     int saturated = 0;
     for (int i = 0; i < n; i++)
         c->sat_count[i] = 0.0;
+    const int mujoco = c->p.engine == PLANTCORE_MUJOCO;
     for (int s = 0; s < substeps; s++) {
-        if (c->client == NULL || !B3.b3CanSubmitCommand(c->client))
-            return fail(c, "the plant's Bullet client takes no commands"), -1;
+        if (mujoco ? c->mjd == NULL : c->client == NULL || !B3.b3CanSubmitCommand(c->client))
+            return fail(c, "the plant's engine takes no commands"), -1;
         int n_sat = 0;
         if (quad)
             n_sat = quadrotor_forces(c);
@@ -474,20 +558,24 @@ PLANTCORE_EXPORT int plantcore_advance(plantcore *c, int substeps)
             point_forces(c);
         if (c->p.ground)
             ground_forces(c);
-        for (int b = 0; b < n; b++) {
-            apply_force(c, b);
-            if (quad)
-                apply_torque(c, b);
-        }
-        apply_force(c, n);
-        if (quad && c->p.free_payload)
-            apply_torque(c, n);
         if (n_sat)
             for (int i = 0; i < n; i++)
                 c->sat_count[i] += c->sat[i];
         saturated += n_sat;
-        if (B3.b3GetStatusType(submit(c, B3.b3InitStepSimulationCommand(c->client))) != PLANTCORE_STEP_COMPLETED)
-            return fail(c, "Bullet's step failed"), -1;
+        if (mujoco) {
+            step_mujoco(c);
+        } else {
+            for (int b = 0; b < n; b++) {
+                apply_force(c, b);
+                if (quad)
+                    apply_torque(c, b);
+            }
+            apply_force(c, n);
+            if (quad && c->p.free_payload)
+                apply_torque(c, n);
+            if (B3.b3GetStatusType(submit(c, B3.b3InitStepSimulationCommand(c->client))) != PLANTCORE_STEP_COMPLETED)
+                return fail(c, "Bullet's step failed"), -1;
+        }
         if (read_state(c))
             return -1;
         observe(c);
@@ -523,10 +611,58 @@ static double *take(double **next, int count)
     return at;
 }
 
+/* The MuJoCo model of the caller's MJB bytes and its data, checked against the bodies this core expects, at
+ * the start positions (a free body level: the identity quaternion) and at rest, as plant/mujoco_world.py's
+ * MuJoCoCore sets them. 0, or -1 with the reason in why. */
+static int start_mujoco(plantcore *c, char *why, int why_size)
+{
+    const plantcore_params *p = &c->p;
+    const int n = p->n, quad = p->vehicle == PLANTCORE_QUADROTOR;
+    c->free = calloc(3 * ((size_t)n + 1), sizeof(int));
+    if (c->free == NULL)
+        return snprintf(why, why_size, "out of memory"), -1;
+    c->qadr = c->free + n + 1, c->vadr = c->qadr + n + 1;
+    int qa = 0, va = 0;
+    for (int b = 0; b <= n; b++) {
+        c->free[b] = quad && (b < n || p->free_payload);
+        c->qadr[b] = qa, c->vadr[b] = va;
+        qa += c->free[b] ? 7 : 3, va += c->free[b] ? 6 : 3;
+    }
+    c->nq = qa, c->nv = va, c->nbody = n + 2; /* the world body, then the agents and the payload */
+    if (p->mjb == NULL || p->mjb_size <= 0)
+        return snprintf(why, why_size, "no MuJoCo model was given"), -1;
+    if ((c->mjm = MJ.mj_loadModelBuffer(p->mjb, p->mjb_size)) == NULL)
+        return snprintf(why, why_size, "MuJoCo did not load the model's MJB bytes"), -1;
+    if (MJ.mj_stateSize(c->mjm, p->mj_qpos) != c->nq || MJ.mj_stateSize(c->mjm, p->mj_qvel) != c->nv ||
+        MJ.mj_stateSize(c->mjm, p->mj_qfrc) != c->nv || MJ.mj_stateSize(c->mjm, p->mj_xfrc) != 6 * c->nbody)
+        return snprintf(why, why_size, "the MuJoCo model does not have the plant's bodies"), -1;
+    if ((c->mjd = MJ.mj_makeData(c->mjm)) == NULL)
+        return snprintf(why, why_size, "MuJoCo made no data for the model"), -1;
+    c->qx = calloc((size_t)(c->nq + c->nv), sizeof(double));
+    c->applied = calloc((size_t)(c->nv + 6 * c->nbody), sizeof(double));
+    if (c->qx == NULL || c->applied == NULL)
+        return snprintf(why, why_size, "out of memory"), -1;
+    MJ.mj_getState(c->mjm, c->mjd, c->qx, p->mj_qpos | p->mj_qvel);
+    for (int b = 0; b <= n; b++) {
+        double *q = c->qx + c->qadr[b];
+        for (int j = 0; j < 3; j++)
+            q[j] = p->x0[3 * b + j];
+        if (c->free[b])
+            q[3] = 1.0;
+    }
+    MJ.mj_setState(c->mjm, c->mjd, c->qx, p->mj_qpos | p->mj_qvel);
+    return 0;
+}
+
 PLANTCORE_EXPORT plantcore *plantcore_new(const plantcore_params *p, char *why, int why_size)
 {
-    if (!bound) {
-        snprintf(why, why_size, "the Bullet functions are not bound");
+    const int mujoco = p->engine == PLANTCORE_MUJOCO;
+    if (p->engine != PLANTCORE_BULLET && !mujoco) {
+        snprintf(why, why_size, "parameters out of range");
+        return NULL;
+    }
+    if (!(mujoco ? mj_bound : bound)) {
+        snprintf(why, why_size, mujoco ? "the MuJoCo functions are not bound" : "the Bullet functions are not bound");
         return NULL;
     }
     const int n = p->n, quad = p->vehicle == PLANTCORE_QUADROTOR;
@@ -570,6 +706,15 @@ PLANTCORE_EXPORT plantcore *plantcore_new(const plantcore_params *p, char *why, 
     }
     c->ground[0] = INFINITY;
 
+    if (mujoco) {
+        if (start_mujoco(c, why, why_size)) {
+            plantcore_free(c);
+            return NULL;
+        }
+        read_state(c);
+        observe(c);
+        return c;
+    }
     /* what pybullet.connect(DIRECT) and plant/reference.py's set-up send */
     c->client = B3.b3ConnectPhysicsDirect();
     if (c->client == NULL || !B3.b3CanSubmitCommand(c->client)) {
@@ -622,6 +767,11 @@ PLANTCORE_EXPORT void plantcore_free(plantcore *c)
         return;
     if (c->client != NULL)
         B3.b3DisconnectSharedMemory(c->client);
+    if (c->mjd != NULL)
+        MJ.mj_deleteData(c->mjd);
+    if (c->mjm != NULL)
+        MJ.mj_deleteModel(c->mjm);
+    free(c->free), free(c->qx), free(c->applied);
     free(c->mass); /* the pool */
     free(c->bodies);
     free(c);
@@ -651,6 +801,10 @@ PLANTCORE_EXPORT void plantcore_set_wind(plantcore *c, double wx, double wy, dou
 
 PLANTCORE_EXPORT int plantcore_set_mass(plantcore *c, int body, double mass)
 {
+    if (body >= 0 && body <= c->p.n && c->p.engine == PLANTCORE_MUJOCO && c->mjm != NULL) {
+        c->mass[body] = mass; /* the model's own is the caller's (plantcore_set_model) */
+        return 0;
+    }
     if (body < 0 || body > c->p.n || c->client == NULL)
         return -1;
     b3SharedMemoryCommandHandle cmd = B3.b3InitChangeDynamicsInfo(c->client);
@@ -676,9 +830,55 @@ PLANTCORE_EXPORT int plantcore_dynamics(plantcore *c, int body, double out[6])
     return 0;
 }
 
+PLANTCORE_EXPORT int plantcore_set_model(plantcore *c, const void *mjb, int size)
+{
+    if (c->p.engine != PLANTCORE_MUJOCO || c->mjm == NULL || mjb == NULL || size <= 0)
+        return fail(c, "not a MuJoCo plant"), -1;
+    mjModel_ *m = MJ.mj_loadModelBuffer(mjb, size);
+    if (m == NULL)
+        return fail(c, "MuJoCo did not load the model's MJB bytes"), -1;
+    if (MJ.mj_stateSize(m, c->p.mj_qpos) != c->nq || MJ.mj_stateSize(m, c->p.mj_qvel) != c->nv) {
+        MJ.mj_deleteModel(m);
+        return fail(c, "the MuJoCo model does not have the plant's bodies"), -1;
+    }
+    MJ.mj_deleteModel(c->mjm);
+    c->mjm = m;
+    return 0;
+}
+
+/* MuJoCo: mujoco_world.MuJoCoCore.reset_body's conversions (the quaternion (x, y, z, w) as (w, x, y, z), the world
+ * angular velocity as the body one R^T w, R^T the rotation of the conjugate quaternion). */
+static int reset_mujoco(plantcore *c, int body, const double *pos, const double *quat, const double *vel,
+                        const double *ang)
+{
+    const int sig = c->p.mj_qpos | c->p.mj_qvel;
+    MJ.mj_getState(c->mjm, c->mjd, c->qx, sig);
+    double *q = c->qx + c->qadr[body], *v = c->qx + c->nq + c->vadr[body];
+    for (int j = 0; j < 3; j++) {
+        if (pos != NULL)
+            q[j] = pos[j];
+        if (vel != NULL)
+            v[j] = vel[j];
+    }
+    if (c->free[body]) {
+        if (quat != NULL)
+            q[3] = quat[3], q[4] = quat[0], q[5] = quat[1], q[6] = quat[2];
+        if (ang != NULL) {
+            const double conj[4] = {q[3] * 1.0, q[4] * -1.0, q[5] * -1.0, q[6] * -1.0};
+            rotate_wxyz(conj, ang, v + 3);
+        }
+    }
+    MJ.mj_setState(c->mjm, c->mjd, c->qx, sig);
+    read_state(c);
+    observe(c);
+    return 0;
+}
+
 PLANTCORE_EXPORT int plantcore_reset_body(plantcore *c, int body, const double *pos, const double *quat,
                                           const double *vel, const double *ang)
 {
+    if (body >= 0 && body <= c->p.n && c->p.engine == PLANTCORE_MUJOCO && c->mjd != NULL)
+        return reset_mujoco(c, body, pos, quat, vel, ang);
     if (body < 0 || body > c->p.n || c->client == NULL)
         return -1;
     b3SharedMemoryCommandHandle cmd = B3.b3CreatePoseCommandInit(c->client, c->bodies[body]);

@@ -26,7 +26,7 @@
 #include <stddef.h>
 
 #define PLANTCORE_EXPORT __attribute__((visibility("default")))
-#define PLANTCORE_ABI 1
+#define PLANTCORE_ABI 2
 #define PLANTCORE_API_VERSION 202010061 /* SHARED_MEMORY_MAGIC_NUMBER of the headers read */
 
 /* ------------------------------------------------------------------ Bullet's C client API */
@@ -119,12 +119,44 @@ PLANTCORE_EXPORT extern const char *const plantcore_b3_names[];
 PLANTCORE_EXPORT int plantcore_bind(void *const *addresses);
 PLANTCORE_EXPORT const plantcore_b3 *plantcore_api(void);
 
+/* ------------------------------------------------------------------ MuJoCo's C API (the second engine)
+ * The functions of mujoco.h the core calls, declared from that public header (MuJoCo 3.x, 4.x) with the
+ * model and data opaque: the core never reads a field of mjModel or mjData, so nothing depends on their
+ * layout. The state goes in and out through mj_getState and mj_setState, whose component bits
+ * (mjtState: they moved between MuJoCo versions) the caller passes in plantcore_params. The model is the
+ * caller's, loaded here from its MJB bytes (mj_saveModel in Python, mj_loadModelBuffer here). The
+ * functions are looked up by name in the mujoco package's own libmujoco (plant/core.py), and bound only
+ * when a MuJoCo plant starts; a core without them runs Bullet plants as before. */
+typedef struct plantcore_mj_model_ mjModel_;
+typedef struct plantcore_mj_data_ mjData_;
+
+#define PLANTCORE_MJ_FUNCTIONS(X) \
+    X(int, mj_version, (void)) \
+    X(mjModel_ *, mj_loadModelBuffer, (const void *, long long)) \
+    X(void, mj_deleteModel, (mjModel_ *)) \
+    X(mjData_ *, mj_makeData, (const mjModel_ *)) \
+    X(void, mj_deleteData, (mjData_ *)) \
+    X(int, mj_stateSize, (const mjModel_ *, int)) \
+    X(void, mj_getState, (const mjModel_ *, const mjData_ *, double *, int)) \
+    X(void, mj_setState, (const mjModel_ *, mjData_ *, const double *, int)) \
+    X(void, mj_step, (const mjModel_ *, mjData_ *))
+
+typedef struct {
+    PLANTCORE_MJ_FUNCTIONS(PLANTCORE_B3_POINTER)
+} plantcore_mj;
+
+/* As plantcore_b3_names and plantcore_bind, for MuJoCo's functions. */
+PLANTCORE_EXPORT extern const char *const plantcore_mj_names[];
+PLANTCORE_EXPORT int plantcore_bind_mujoco(void *const *addresses);
+
 /* ------------------------------------------------------------------ the plant */
 /* Laws and vehicles by name (NULL-terminated; the index is the code). */
 PLANTCORE_EXPORT extern const char *const plantcore_law_names[];     /* "linear", "quartic", "tether" */
 PLANTCORE_EXPORT extern const char *const plantcore_vehicle_names[]; /* "point", "quadrotor" */
 enum { PLANTCORE_LINEAR, PLANTCORE_QUARTIC, PLANTCORE_TETHER };
 enum { PLANTCORE_POINT, PLANTCORE_QUADROTOR };
+PLANTCORE_EXPORT extern const char *const plantcore_engine_names[]; /* "pybullet", "mujoco" */
+enum { PLANTCORE_BULLET, PLANTCORE_MUJOCO };
 
 /* What the core needs, all SI, world frame unless "body". Arrays: agents in order. */
 typedef struct {
@@ -162,6 +194,13 @@ typedef struct {
     const double *b2c;   /* [3 n] quadrotor: (-sin yaw_i, cos yaw_i, 0), the held heading */
     const double *omega0;  /* [4 n] quadrotor: rotor speeds at t = 0, rad/s */
     const double *thrust0; /* [n] quadrotor: their thrust, N */
+    int engine;          /* PLANTCORE_BULLET (0, the default) | PLANTCORE_MUJOCO */
+    /* MuJoCo: the model's MJB bytes (bodies agent1..agentN, payload after the world body: a free joint for a
+     * quadrotor and a turning payload, else three slide joints along x, y, z), and mjtState's bits of
+     * qpos, qvel, qfrc_applied, xfrc_applied in the loaded library's numbering */
+    const void *mjb;
+    int mjb_size;
+    int mj_qpos, mj_qvel, mj_qfrc, mj_xfrc;
 } plantcore_params;
 
 /* The layout of plantcore_params: name, kind ('i' int, 'd' double, 'p' pointer), count, offset. */
@@ -206,6 +245,9 @@ PLANTCORE_EXPORT int plantcore_reset_body(plantcore *c, int body, const double *
  * (3 each, m and m/s) into f (N): what the plant computes at every substep, for the tests. */
 PLANTCORE_EXPORT void plantcore_contact_forces(const plantcore_params *p, int count, const double *z,
                                                const double *zd, double *f);
+/* MuJoCo: replace the model by the one of these MJB bytes (the same bodies; a changed mass and its derived
+ * constants, which mj_setConst computed on the caller's model), keeping the data. 0, or -1. */
+PLANTCORE_EXPORT int plantcore_set_model(plantcore *c, const void *mjb, int size);
 /* For bench/floor.c: the client and the Bullet body ids (agents, then the payload). */
 PLANTCORE_EXPORT b3PhysicsClientHandle plantcore_client(const plantcore *c);
 PLANTCORE_EXPORT const int *plantcore_bodies(const plantcore *c);
