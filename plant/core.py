@@ -50,8 +50,10 @@ def _names(lib: ctypes.CDLL, symbol: str) -> list[str]:
     return [s.decode() for s in itertools.takewhile(lambda s: s is not None, table)]
 
 
+@functools.lru_cache(maxsize=None)
 def _params_type(lib: ctypes.CDLL) -> type[ctypes.Structure]:
-    """The ctypes structure of plantcore_params, from the library's own table; ValueError if it does not fit."""
+    """The ctypes structure of plantcore_params, from the library's own table; ValueError if it does not fit.
+    One per library: both engines' bindings of a library share it (its functions' argtypes name it)."""
     table = (_Field * 128).in_dll(lib, "plantcore_params_fields")
     fields = list(itertools.takewhile(lambda f: f.name is not None, table))
     fields.sort(key=lambda f: f.offset)

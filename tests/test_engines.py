@@ -244,3 +244,102 @@ def test_the_ground_is_the_same_on_both_engines_to_rounding():
     assert plants[0].ground_contacts() == plants[1].ground_contacts()
     for p in plants:
         p.close()
+
+
+# ---------------------------------------------------------------- MuJoCo's C core against its numpy reference
+# plantcore.c on MuJoCo's C API (coopcl.plant.mujoco_world.MuJoCoCCore, stepped by the C loop) and MuJoCoCore (the
+# numpy reference's arithmetic, mujoco.mj_step from Python, the Python loop): the same bits. Each case is a short
+# log of a scenario that exercises one part: point agents, quadrotors, a turning payload, the quartic law, the
+# tether, the plane, MuJoCo's RK4, a mass change (the C core's model reloaded), a gust.
+C_VS_NUMPY = {"point": ("paper-example-1", {}), "quadrotor": ("quadrotor-example-1", {}),
+              "free-payload": ("quadrotor-example-1", {"payload.rotation": "free"}),
+              "quartic": ("quartic-contact", {}), "tether": ("tethered-payload", {}), "planar": ("planar-3-agents", {}),
+              "rk4": ("paper-example-1", {"plant.integrator": "rk4"}),
+              "mass-change": ("payload-pickup", {"payload_change.time": 0.05}),
+              "gust": ("wind-gust", {"wind.start": 0.02, "wind.duration": 0.05})}
+
+
+def _mujoco_numpy_path(monkeypatch) -> None:
+    from coopcl.plant import core
+
+    monkeypatch.setattr(core, "mujoco_path", lambda contact: (False, "test"))
+
+
+@pytest.mark.parametrize("case", sorted(C_VS_NUMPY))
+def test_the_mujoco_c_core_logs_the_same_bytes_as_its_numpy_reference(case, tmp_path, monkeypatch):
+    import warnings
+
+    name, over = C_VS_NUMPY[case]
+    scn = load_scenario(name, **{"duration": 0.1, "controller.mode": "inprocess", "plant.engine": "mujoco", **over})
+    warnings.simplefilter("ignore")
+    c = run_scenario(scn, tmp_path / "c", log_every_step=True)
+    assert c.status == "completed" and c.summary["plant"]["path"] == "C core", c.summary["plant"]
+    assert c.summary["plant"]["why"].startswith("C core (") and "MuJoCo" in c.summary["plant"]["why"]
+    assert c.summary["loop"]["path"] == "C", c.summary["loop"]
+    _mujoco_numpy_path(monkeypatch)
+    py = run_scenario(scn, tmp_path / "py", log_every_step=True)
+    assert py.summary["plant"]["path"] == "numpy reference" and py.summary["plant"]["why"] == "test"
+    assert py.summary["loop"]["path"] == "python"
+    assert (tmp_path / "c" / "log.csv").read_bytes() == (tmp_path / "py" / "log.csv").read_bytes()
+    for key in ("lowest_altitude", "ground_contacts"):
+        assert c.summary["plant"][key] == py.summary["plant"][key]
+
+
+def test_the_mujoco_c_core_and_its_reference_agree_on_the_ground_resets_and_masses():
+    """What the short logs leave out, plant by plant: the ground's contacts, a quadrotor and a turning payload put
+    at an orientation and an angular velocity (the quaternion and angular-velocity conversions), a mass change."""
+    from coopcl.plant.mujoco_world import MuJoCoCCore, MuJoCoCore
+
+    ground = dict(agent_mass=np.full(1, 0.75), attach=np.zeros((1, 3)), drag=np.zeros((1, 3)), payload_mass=1.5,
+                  disturbance=np.zeros(3), payload_position=np.array([0.0, 0.0, 0.05]), stiffness=2.5e4, gravity=G,
+                  dt=1e-3)
+    cls = vehicle_class("point", "mujoco")
+    plants = [cls(PlantConfig(**ground), path=p) for p in ("c", "reference")]
+    qcfg = lambda: QuadrotorPlantConfig(  # noqa: E731
+        agent_mass=np.full(2, 0.75), attach=np.array([[0.0, 0.15, 0.0], [0.0, -0.15, 0.0]]), drag=np.full((2, 3), 0.1),
+        payload_mass=1.0, disturbance=np.array([0.5, 0.0, 0.0]), payload_position=np.array([0.0, 0.0, 1.0]),
+        stiffness=2.5e4, gravity=G, dt=1e-3, substeps=2, quad=QuadrotorParams(), payload_rotation="free")
+    qcls = vehicle_class("quadrotor", "mujoco")
+    quads = [qcls(qcfg(), path=p) for p in ("c", "reference")]
+    assert [type(p.core) for p in plants + quads] == [MuJoCoCCore, MuJoCoCore] * 2
+    q = np.array([0.1, -0.2, 0.05, 1.0]) / np.linalg.norm([0.1, -0.2, 0.05, 1.0])
+    for p in quads:
+        p.reset_body(0, orientation=q, angular_velocity=[0.3, -0.1, 0.2])
+        p.reset_body(2, orientation=q[[1, 0, 2, 3]], angular_velocity=[-0.2, 0.4, 0.1], velocity=[0.1, 0.0, 0.0])
+    for k in range(300):
+        if k == 150:
+            for p in plants + quads:
+                p.set_payload_mass(2.0)
+        for p in plants:
+            p.advance(np.zeros((1, 3)))
+        for p in quads:
+            p.advance(np.array([[0.2, 0.0, 0.75 * G + 1.0], [0.2, 0.1, 0.75 * G + 1.0]]))
+    for a, b in (plants, quads):
+        np.testing.assert_array_equal(a.body_state(), b.body_state())
+        np.testing.assert_array_equal(a.truth_values(), b.truth_values())
+        assert a.ground_contacts() == b.ground_contacts() and a.lowest_altitude() == b.lowest_altitude()
+        assert a.dynamics_info() == b.dynamics_info()
+    assert plants[0].ground_contacts() > 0 and plants[0].dynamics_info()[1][0] == 2.0
+    assert abs(euler_zyx(quads[0].R)[2, 0]) > 1e-3  # the payload turned
+    for p in plants + quads:
+        p.close()
+
+
+def test_the_plant_core_runs_without_the_engine_it_does_not_use(tmp_path):
+    """The one library serves both engines and binds each one's functions only when its plant starts: a MuJoCo plant
+    runs on the C core in a process that cannot import pybullet (a wheels-only install), and a PyBullet one in a
+    process that cannot import mujoco."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules[{blocked!r}] = None\n"
+            "from coopcl.orchestrator.master import make_plant\n"
+            "from coopcl.orchestrator.scenario import load_scenario\n"
+            "p = make_plant(load_scenario('paper-example-1', **{{'plant.engine': {engine!r}}}))\n"
+            "p.advance([[0.0, 0.0, 8.0]] * 2); print(p.path, '|', p.path_reason)")
+    for blocked, engine, api in (("pybullet", "mujoco", "MuJoCo"), ("mujoco", "pybullet", "Bullet")):
+        out = subprocess.run([sys.executable, "-c", code.format(blocked=blocked, engine=engine)], capture_output=True,
+                             text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        path, why = out.stdout.strip().split(" | ")
+        assert path == "C core" and api in why, out.stdout

@@ -49,8 +49,7 @@ def test_every_plant_is_a_plant_protocol(plant):
     from coopcl.plant.protocol import Plant
 
     assert isinstance(plant, Plant) and plant.engine in ENGINES
-    paths = {"pybullet": ("C core", "numpy reference"), "mujoco": ("mujoco",)}[plant.engine]
-    assert plant.provenance()["path"] in paths and plant.provenance()["engine"] == plant.engine
+    assert plant.provenance()["path"] in ("C core", "numpy reference") and plant.provenance()["engine"] == plant.engine
 
 
 def test_an_engine_that_does_not_run_the_vehicle_is_a_scenario_error():
