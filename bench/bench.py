@@ -23,7 +23,8 @@ Measures, in one run so that the ratios are comparable on a shared machine:
   controller core alone, each on its own recorded inputs (``--only-quadrotors``: this part alone).
 - the two engines (``bench_engines``): paper example 1, its team of N = 32 and quadrotor-example-1 on
   PyBullet and on MuJoCo, in pairs: the whole run in-process and the plant alone on the same recorded
-  commands, and their ratios (``--only-engines``: this part alone).
+  commands, and their ratios; MuJoCo's numpy reference too, on the first REFERENCE_STEPS commands
+  (``--only-engines``: this part alone).
 
 Every figure is the median of ``--repeat`` repetitions.
 """
@@ -546,6 +547,7 @@ def print_quadrotors(rows: list) -> None:
 
 # ------------------------------------------------------------------ engines
 ENGINE_CASES = (("paper-example-1", 2), ("N = 32", 32), ("quadrotor-example-1", None))
+REFERENCE_STEPS = 1000  # steps of the MuJoCo plant's numpy reference timed per case (it is slow)
 
 
 def engine_scenario(n: int | None, duration: float, engine: str) -> dict:
@@ -570,11 +572,14 @@ def bench_engines(duration: float, repeat: int, tmp: Path) -> list:
                  bench_full(scns["mujoco"], where["mujoco"], "inprocess")) for _ in range(repeat)]
         plant = [(bench_plant_replay(scns["pybullet"], F), bench_plant_replay(scns["mujoco"], F))
                  for _ in range(repeat)]
+        # MuJoCo's numpy reference (its forces in numpy, mj_step from Python), on the first REFERENCE_STEPS commands
+        reference = bench_plant_replay(scns["mujoco"], F[:REFERENCE_STEPS], compiled=False)
         r = {"case": case, "steps": len(F),
              "full_pybullet_s": med([a for a, _ in full]), "full_mujoco_s": med([b for _, b in full]),
              "full_ratio": med([b / a for a, b in full]),
              "plant_pybullet_us": med([a for a, _ in plant]), "plant_mujoco_us": med([b for _, b in plant]),
-             "plant_ratio": med([b / a for a, b in plant])}
+             "plant_ratio": med([b / a for a, b in plant]), "plant_mujoco_reference_us": reference,
+             "reference_ratio": reference / med([a for a, _ in plant])}
         rows.append(r)
         print(f"{case}: in-process run {r['full_pybullet_s']:.2f} s (PyBullet), {r['full_mujoco_s']:.2f} s (MuJoCo)",
               flush=True)
@@ -585,11 +590,12 @@ def print_engines(rows: list) -> None:
     if not rows:
         return
     print("\n| case | run, PyBullet [s] | run, MuJoCo [s] | MuJoCo / PyBullet | plant µs/step, PyBullet | "
-          "plant µs/step, MuJoCo | MuJoCo / PyBullet |")
-    print("|---|---|---|---|---|---|---|")
+          "plant µs/step, MuJoCo | MuJoCo / PyBullet | MuJoCo's numpy reference µs/step | / PyBullet |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['case']} | {r['full_pybullet_s']:.2f} | {r['full_mujoco_s']:.2f} | {r['full_ratio']:.2f} | "
-              f"{r['plant_pybullet_us']:.1f} | {r['plant_mujoco_us']:.1f} | {r['plant_ratio']:.2f} |")
+              f"{r['plant_pybullet_us']:.1f} | {r['plant_mujoco_us']:.1f} | {r['plant_ratio']:.2f} | "
+              f"{r['plant_mujoco_reference_us']:.1f} | {r['reference_ratio']:.1f} |")
 
 
 def engines_main(args) -> int:
