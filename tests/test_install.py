@@ -6,6 +6,7 @@ line; everything runs from a folder outside the repository.
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -73,6 +74,8 @@ def test_coopcl_runs_paper_example_1_outside_the_repository(installed):
              elsewhere)
     assert r.returncode == 0, r.stderr
     assert (elsewhere / "run" / "log.csv").read_text().count("\n") == 52  # the header, t = 0, 0.01, ..., 0.5 s
+    summary = json.loads((elsewhere / "run" / "summary.json").read_text())  # the wheel holds every C source
+    assert summary["plant"]["path"] == "C core" and summary["loop"]["path"] == "C", (summary["plant"], summary["loop"])
     assert str(ROOT) not in _run([py, "-c", "import coopcl.orchestrator.master as m; print(m.__file__)"],
                                  elsewhere).stdout
 
