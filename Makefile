@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-floors test-platforms bench results fmu docs clean
+.PHONY: demo test test-floors test-wheels-only test-platforms bench results fmu docs clean
 
 # The controller, its FMUs and the plant's C core are compiled on first use into coopcl's cache.
 $(STAMP): pyproject.toml
@@ -37,6 +37,25 @@ test-floors:
 	cd $(FLOORS) && COOPCL_CACHE=$(abspath $(FLOORS)/cache) venv/bin/coopcl run paper-example-1 --out paper-example-1 --quiet
 	COOPCL_CACHE=$(abspath $(FLOORS)/cache) $(FLOORS)/venv/bin/pytest -q -n 2 -p no:cacheprovider tests/test_scope.py \
 	  -k short_runs_match_committed_references
+
+# A wheels-only install on Python 3.12 or 3.13 (WHEELS_PYTHON; skipped, saying so, where neither runs): a
+# fresh venv, `pip install --only-binary :all: .` (the MuJoCo engine, no pybullet), paper example 1 on MuJoCo
+# from outside the repository on both C paths, its log byte-identical with the PyBullet run of .venv. A few
+# minutes (the downloads).
+WHEELS := build/wheels-only
+WHEELS_PYTHON ?= $(shell for p in python3.12 python3.13; do $$p -c '' 2>/dev/null && command -v $$p && break; done)
+test-wheels-only: $(STAMP)
+	@if [ -z "$(WHEELS_PYTHON)" ]; then echo "test-wheels-only: no python3.12 or python3.13 here: skipped"; else \
+	  set -e; rm -rf $(WHEELS); $(WHEELS_PYTHON) -m venv $(WHEELS)/venv; \
+	  $(WHEELS)/venv/bin/python -m pip install -q --only-binary :all: .; \
+	  if $(WHEELS)/venv/bin/python -c "import pybullet" 2>/dev/null; then echo "pybullet was installed"; exit 1; fi; \
+	  cd $(WHEELS) && COOPCL_CACHE=$(abspath $(WHEELS)/cache) venv/bin/coopcl run paper-example-1 \
+	    --set plant.engine=mujoco --out mujoco --quiet && cd $(CURDIR); \
+	  $(WHEELS)/venv/bin/python -c "import json, sys; s = json.load(open('$(WHEELS)/mujoco/summary.json')); \
+	    sys.exit(0 if s['plant']['path'] == 'C core' and s['loop']['path'] == 'C' else str((s['plant'], s['loop'])))"; \
+	  $(BIN)/coopcl run paper-example-1 --out $(WHEELS)/pybullet --quiet; \
+	  cmp $(WHEELS)/mujoco/log.csv $(WHEELS)/pybullet/log.csv; \
+	  echo "test-wheels-only: $$($(WHEELS)/venv/bin/python --version), MuJoCo, the same log as PyBullet's"; fi
 
 # The FMU's binaries for every platform, cross-built with zig (the [cross] extra), inspected and replayed
 # (tests/test_platforms.py; the aarch64 replay needs qemu-user and libc6-arm64-cross). zig builds each
