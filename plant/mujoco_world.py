@@ -3,21 +3,27 @@
 ``[plant] engine = "mujoco"`` runs a scenario here instead of in :mod:`coopcl.plant.world`; everything the
 master, the controller and the log see is the same: the vehicle's class is the PyBullet one's
 (:class:`coopcl.plant.world.PointMassPlant`, :class:`coopcl.plant.quadrotor.QuadrotorPlant`: the same signals,
-``scenario_config``, views and bookkeeping), with its core replaced by :class:`MuJoCoCore`.
+``scenario_config``, views and bookkeeping), with its core replaced by a MuJoCo one.
 
-:class:`MuJoCoCore` is the numpy reference (:class:`coopcl.plant.reference.ReferenceCore`) with MuJoCo
-where PyBullet was: every force is the reference's own arithmetic, once (the contact laws of
-eqs. 3, 4 from deflection and its rate, the drag of eq. 8 on the air-relative velocity, the
-disturbance of eq. 7, the quadrotors' flight controller, rotor lag and wrench, and the ground's
-critically damped one-sided penalty, docs/decisions.md "The ground"), and only the two calls that
-ask the engine (:meth:`_pull` the state, :meth:`_push` the forces and one step) are MuJoCo's.
+Two cores, the same bits (tests/test_engines.py), as for PyBullet:
+
+- :class:`MuJoCoCCore`, where it runs: plantcore.c's MuJoCo engine (:mod:`coopcl.plant.core`, MuJoCo's C API
+  looked up in the mujoco package's libmujoco): every law of the plant core (the contact laws of eqs. 3, 4
+  from deflection and its rate, the drag of eq. 8 on the air-relative velocity, the disturbance of eq. 7,
+  the quadrotors' flight controller, rotor lag and wrench, the ground's critically damped one-sided
+  penalty, docs/decisions.md "The ground"), stepping its own copy of the model built here (loaded from
+  its MJB bytes), so that orchestrator/cloop.c steps it as it steps a PyBullet plant;
+- :class:`MuJoCoCore`, its readable form and the fallback (``COOPCL_PLANT=reference``): the numpy reference
+  (:class:`coopcl.plant.reference.ReferenceCore`) with MuJoCo where PyBullet was, only the two calls that ask
+  the engine (:meth:`_pull` the state, :meth:`_push` the forces and one step) MuJoCo's.
 
 The model (MJCF, built here; docs/model.md, "The MuJoCo plant"):
 
 - a point agent, and a payload that only translates, is a point mass on three slide joints along the
   world axes, so that ``qpos`` *is* its position and ``qvel`` its velocity; a quadrotor, and a turning
   payload (``payload.rotation = "free"``), is a free joint (qpos: position, quaternion (w, x, y, z);
-  qvel: world velocity, body angular velocity), converted to PyBullet's conventions on reading;
+  qvel: world velocity, body angular velocity), converted to PyBullet's conventions on reading (by
+  :func:`_rotate`, and in C by the same operations);
 - no geometry, so no contact of MuJoCo's own, and every constraint disabled;
 - no joint damping, armature or friction loss (MuJoCo's defaults are zero; tested);
 - ``integrator = "Euler"`` at ``timestep = step / physics_substeps``: semi-implicit Euler,
