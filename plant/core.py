@@ -10,6 +10,10 @@ structure of ``plantcore_params`` is built from the table of fields the library 
 (``plantcore_params_fields``: name, kind, count, offset) and checked against its size, so no C
 layout is written down twice.
 
+The same library is a MuJoCo plant's core (:func:`load_mujoco`): MuJoCo's C functions are looked up by
+name in the mujoco package's own libmujoco, in the order of ``plantcore_mj_names``, and bound only then,
+so neither engine's package is needed for the other's plants.
+
 :func:`plant_path` says which path a plant takes and why: the C core, or the reference when the core
 cannot run (no compiler, a pybullet without one of the functions, another Bullet API version) or
 ``COOPCL_PLANT=reference`` is set in the environment. Both give the same bits (tests/test_plantcore.py).

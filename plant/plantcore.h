@@ -9,6 +9,11 @@
  * force: plant/flight.py is its readable form), and the ground (a one-sided penalty force).
  * plant/reference.py is the same in numpy, and the tests hold the two to the same bits.
  *
+ * The engine is a field (plantcore_params.engine): Bullet, as above, or MuJoCo (below, "MuJoCo's C
+ * API"): then the core steps a MuJoCo model instead of a Bullet client, and everything above the
+ * engine (the laws, the forces, the quadrotor's arithmetic, the ground, the buffers) is the same
+ * code; plant/mujoco_world.py's MuJoCoCore is that path's numpy form.
+ *
  * Nothing here is Bullet's: the declarations below are written from Bullet's public headers
  * PhysicsClientC_API.h, PhysicsDirectC_API.h and SharedMemoryPublic.h (API version 202010061,
  * pybullet 3.2.7). The functions are looked up by name in the already loaded pybullet module
