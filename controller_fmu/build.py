@@ -57,12 +57,10 @@ class BuildError(RuntimeError):
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    """coopcl's installed version ("0+unknown" in a source tree that is not installed), read once per process."""
+    from coopcl.orchestrator import installed_version
 
-        return version("coopcl")
-    except Exception:  # running from a source tree that is not installed
-        return "0+unknown"
+    return installed_version()
 
 
 def fmu_file_name(n_agents: int, fmi_version: int = 2, flavour: str = "native", model: str = "cl") -> str:
@@ -122,9 +120,53 @@ def _find_cc() -> str:
     return cc
 
 
+_compiler_ids: dict[tuple, str] = {}  # this process's compiler identities, by the compiler file's identity
+
+
 def _compiler_id() -> str:
-    """The compiler's own version line (part of every digest: another compiler, another build)."""
+    """The compiler's own version line (part of every digest: another compiler, another build).
+
+    ``cc --version`` runs once per compiler file: its line is kept in this process and in the cache
+    (``cc/<digest>/id``), under a digest of the compiler's path as given, the file it resolves to and that
+    file's size, modification and change times and inode. Installing another compiler in its place changes
+    them, so the line is read again and every digest that holds it changes (docs/decisions.md, "The
+    compiler's identity")."""
     cc = _find_cc()
+    try:
+        exe = shutil.which(cc) or cc
+        real = os.path.realpath(exe)
+        st = os.stat(real)
+    except OSError:  # not a file we can look at: ask the compiler itself every time
+        return _compiler_version_line(cc)
+    key = (cc, exe, real, st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev)
+    if key in _compiler_ids:
+        return _compiler_ids[key]
+    try:
+        record = cache_root() / "cc" / _digest([repr(key).encode()]) / "id"
+    except Exception:  # no cache folder can be named (platformdirs missing): keep it in this process only
+        record = None
+    line = None
+    if record is not None:
+        try:
+            text = record.read_text()
+            line = text[:-1] if text.endswith("\n") and text.startswith(cc + ":") else None
+        except (OSError, UnicodeDecodeError):
+            pass
+    if line is None:
+        line = _compiler_version_line(cc)
+        if record is not None and line != cc:  # a compiler that answered
+            try:
+                record.parent.mkdir(parents=True, exist_ok=True)
+                part = record.with_name(f"id.{os.getpid()}.part")
+                part.write_text(line + "\n")
+                os.replace(part, record)
+            except OSError:  # a cache that cannot be written: the line is still right, only not kept
+                pass
+    _compiler_ids[key] = line
+    return line
+
+
+def _compiler_version_line(cc: str) -> str:
     try:
         res = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
         return cc + ":" + (res.stdout.splitlines() or [""])[0]

@@ -29,20 +29,41 @@ The reference is docs/api.md; the scenario keys, their units and bounds are docs
 """
 from __future__ import annotations
 
-from coopcl.controller_fmu.core import CLController, ConfigError, ControllerConfig, signal_names
-from coopcl.orchestrator import installed_version
-from coopcl.orchestrator.master import RunSetupError, SaturationWarning
-from coopcl.orchestrator.runfolder import RunFolderError
-from coopcl.orchestrator.scenario import Scenario, ScenarioError
-
-from coopcl.orchestrator.pycontroller import CLReference
-from coopcl.orchestrator.simulation import Simulation, SimulationError
-
-from .api import Run, RunInterrupted, Sweep, animate, builtin_scenarios, compare, load, run, sweep
-
-__version__: str = installed_version()  # the installed package's, as `coopcl --version` prints it
+# Every name is imported on first use (PEP 562), so that ``import coopcl`` (and the ``coopcl`` command, which
+# runs under this package) loads only what it uses: numpy, fmpy and the master come with a run, pandas and
+# matplotlib with reading or drawing one. tests/test_startup.py holds the command line to that.
+_EXPORTS = {
+    "CLController": "coopcl.controller_fmu.core", "ConfigError": "coopcl.controller_fmu.core",
+    "ControllerConfig": "coopcl.controller_fmu.core", "signal_names": "coopcl.controller_fmu.core",
+    "RunSetupError": "coopcl.orchestrator.master", "SaturationWarning": "coopcl.orchestrator.master",
+    "RunFolderError": "coopcl.orchestrator.runfolder",
+    "Scenario": "coopcl.orchestrator.scenario", "ScenarioError": "coopcl.orchestrator.scenario",
+    "CLReference": "coopcl.orchestrator.pycontroller",
+    "Simulation": "coopcl.orchestrator.simulation", "SimulationError": "coopcl.orchestrator.simulation",
+    **{name: "coopcl.api" for name in ("Run", "RunInterrupted", "Sweep", "animate", "builtin_scenarios", "compare",
+                                       "load", "run", "sweep")},
+}
 
 __all__ = ["load", "run", "Run", "builtin_scenarios", "Simulation", "SimulationError", "compare", "animate", "sweep",
            "Sweep", "CLReference", "Scenario", "ScenarioError", "RunFolderError", "RunSetupError",
            "RunInterrupted", "SaturationWarning", "CLController", "ControllerConfig", "ConfigError", "signal_names",
            "__version__"]
+
+
+def __getattr__(name: str):
+    if name == "__version__":  # the installed package's, as `coopcl --version` prints it
+        from coopcl.orchestrator import installed_version
+
+        value = installed_version()
+    elif name in _EXPORTS:
+        import importlib
+
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    else:
+        raise AttributeError(f"module 'coopcl' has no attribute {name!r}")
+    globals()[name] = value  # looked up once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

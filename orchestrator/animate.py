@@ -34,14 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .animate_defaults import DEFAULTS
 from .plots import ANGLES, COLUMNS, agent_color, column, has_columns
 from .simulator import Interrupts
 
 __all__ = ["Scene", "load_scene", "animate_run", "AnimationError", "ffmpeg_exe", "frame_rows", "rotation_zyx",
            "DEFAULTS"]
 
-# The defaults of `coopcl animate` and animate_run (one place: the CLI's help reads them).
-DEFAULTS = {"fps": 25, "speed": 1.0, "start": 0.0, "duration": None, "size": (960, 540)}
+# DEFAULTS: the defaults of `coopcl animate` and animate_run (one place, animate_defaults.py: the CLI's help reads them).
 # Bounds on what one command may ask for (docs/runs.md): beyond them it would run for hours or fill the memory.
 MAX_FPS = 240  # frames per second of video
 MAX_SIZE = (7680, 4320)  # pixels (8K UHD)

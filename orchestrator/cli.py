@@ -283,11 +283,22 @@ SET_HELP = ("change one scenario key as if the file said so, e.g. --set payload.
             "0.1,0.1] (VALUE is read as a TOML value, else as a bare string; repeatable; default: none)")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: argparse's "version" action with the version read only when it is asked for (the
+    package metadata is not read by every command)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"coopcl {_version()}")  # to stdout, as argparse's own action
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="coopcl", description="Cooperative payload transport with a "
                 "concurrent-learning controller FMU and a PyBullet plant.")
-    p.add_argument("--version", action="version", version=f"coopcl {_version()}",
-                   help="print coopcl's version and exit")
+    p.add_argument("--version", action=_VersionAction, help="print coopcl's version and exit")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     r = sub.add_parser("run", help="run a scenario (built-in name or TOML path)",
                        description="Run a scenario and write its run folder: log.csv, summary.json, scenario.toml "
@@ -349,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the figures of a run folder")
     pl.add_argument("run_dir", help="a run folder (log.csv and scenario.toml), e.g. runs/paper-example-1")
     pl.set_defaults(fn=_cmd_plot)
-    from .animate import DEFAULTS as AD
+    from .animate_defaults import DEFAULTS as AD
 
     an = sub.add_parser("animate", help="write a video of a run folder's flight (MP4, or GIF without ffmpeg)",
                         description="Draw the run from its log.csv: payload, agents (quadrotors at their attitude), "

@@ -397,12 +397,9 @@ def _plant_record(plant: Plant) -> dict:
 
 
 def _versions() -> dict:
+    from . import distribution_version  # importlib.metadata's answers, without importing it (__init__.py)
+
     out = {"python": platform.python_version()}
     for mod in ("numpy", "pybullet", "fmpy", "pythonfmu", "coopcl"):
-        try:
-            from importlib.metadata import version
-
-            out[mod] = version(mod)
-        except Exception:
-            out[mod] = None
+        out[mod] = distribution_version(mod)
     return out
