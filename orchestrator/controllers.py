@@ -123,10 +123,11 @@ def describe_model(model: str, n_agents: int) -> ControllerDescription:
                                  params, unconnected)
 
 
-def describe_fmu(path: str | Path, model: str | None = None) -> ControllerDescription:
-    """An FMU's inputs, outputs and parameters, from its model description; :class:`ControllerError` if unreadable."""
+def describe_fmu(path: str | Path, model: str | None = None, md=None) -> ControllerDescription:
+    """An FMU's inputs, outputs and parameters, from its model description; :class:`ControllerError` if unreadable.
+    ``md``: the model description, already read from ``path`` (``_model_description``)."""
     path = Path(path)
-    md = _model_description(path)
+    md = _model_description(path) if md is None else md
     inputs, starts, outputs, params = [], [], [], {}
     for v in md.modelVariables:
         unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None) or ""
@@ -595,7 +596,7 @@ class FmuController:
         from fmpy import extract
 
         md = _model_description(self.path)
-        desc = describe_fmu(self.path)
+        desc = describe_fmu(self.path, md=md)  # the file read once
         if n_agents is not None:
             check_agents(desc, n_agents)
         self.inputs, self.outputs = desc.inputs, desc.outputs
