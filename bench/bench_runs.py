@@ -132,7 +132,7 @@ def main(argv=None) -> int:
         load_after = fh.read().split()[:3]
     print(f"load average before {' '.join(load_before)}, after {' '.join(load_after)}\n")
     print(f"A 10-ms run, the whole process: python -c pass {s['python -c pass']:.3f} s, importing the CLI "
-          f"{s['import orchestrator.cli']:.3f} s (in a process of its own)\n")
+          f"{s['import coopcl.orchestrator.cli']:.3f} s (in a process of its own)\n")
     print("| loop | whole process [s] | its loop [s] | the rest: interpreter, imports, set-up, writing [s] |")
     print("|---|---|---|---|")
     for name in LOOPS:

@@ -124,3 +124,24 @@ def test_the_compiler_is_asked_once_and_a_changed_compiler_changes_the_digests(t
     install("2.0")  # another compiler at the same path: its file changed, so it is asked again
     assert build._compiler_id() == f"{cc}:testcc 2.0" and len(asked) == 2
     assert build.core_library_digest() != first
+
+
+def test_every_c_source_a_run_compiles_is_in_the_wheel():
+    """A wheel (a normal install) holds every C file compiled on first use: without cloop.c an installed coopcl
+    runs the Python loop, slower, with no error (summary.json's loop says why)."""
+    import fnmatch
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {pkg: root / (cfg["package-dir"].get(pkg) or cfg["package-dir"][pkg.rsplit(".", 1)[0]] + "/" +
+                            pkg.rsplit(".", 1)[1]) for pkg in cfg["packages"] if pkg != "coopcl"}
+    data = cfg["package-data"]
+    missing = []
+    for top in ("plant", "controller_fmu", "orchestrator"):
+        for f in sorted((root / top).rglob("*.[ch]")):
+            pkg = max((p for p, d in folders.items() if d in f.parents), key=lambda p: len(str(folders[p])))
+            rel = f.relative_to(folders[pkg]).as_posix()
+            if not any(fnmatch.fnmatch(rel, g) for g in [*data.get(pkg, ()), *data.get("*", ())]):
+                missing.append(f"{pkg}: {rel}")
+    assert missing == []
