@@ -552,9 +552,10 @@ class _Table(Mapping):
 def _table_class(cls_name: str, keys: tuple[Key, ...], doc: str, extra: tuple = (), base: type = _Table) -> type:
     """A frozen dataclass with one field per key (and ``extra`` fields, not keys)."""
     fields = [(k.name, Any) for k in keys] + list(extra)
-    cls = make_dataclass(cls_name, fields, bases=(base,), frozen=True, eq=False, repr=True)
+    # the docstring given at creation: dataclasses would otherwise make one from inspect.signature (time at import)
+    cls = make_dataclass(cls_name, fields, bases=(base,), namespace={"__doc__": doc}, frozen=True, eq=False,
+                         repr=True)
     cls.__module__ = __name__
-    cls.__doc__ = doc
     cls._keys = tuple(k.name for k in keys)
     cls._key_set = frozenset(cls._keys)
     return cls
