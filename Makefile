@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-floors test-platforms bench results fmu docs clean
+.PHONY: demo test test-slow test-all test-floors test-platforms bench results fmu docs clean
 
 # The controller, its FMUs and the plant's C core are compiled on first use into coopcl's cache.
 $(STAMP): pyproject.toml
@@ -20,8 +20,19 @@ demo: $(STAMP)
 	@echo "demo: log, summary and figures in runs/paper-example-1/"
 
 # The suite on two workers (pytest-xdist): every test is independent of the others' order and process.
+# `make test` is the fast tier (about 3 minutes on two cores); `make test-slow` runs the tests marked slow
+# (long runs, every built-in scenario against the readable references, Dask, tutorials: docs/testing.md);
+# `make test-all` both at once. Python's bytecode cache is on for them (in build/pycache) even where the
+# environment turns it off: pytest's assertion rewriting and every subprocess's imports are then compiled once.
+PYTEST := env -u PYTHONDONTWRITEBYTECODE PYTHONPYCACHEPREFIX=$(CURDIR)/build/pycache $(BIN)/python -m pytest
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2
+	$(PYTEST) -q -n 2 -m "not slow"
+
+test-slow: $(STAMP)
+	$(PYTEST) -q -n 2 -m slow
+
+test-all: $(STAMP)
+	$(PYTEST) -q -n 2
 
 # The lowest versions pyproject.toml allows (uv's --resolution lowest-direct), in a fresh venv of a
 # non-editable install: paper example 1 from outside the repository, and the short-reference tests (the

@@ -14,8 +14,14 @@ ROOT = HERE.parent
 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_cache(tmp_path_factory):
-    """Keep the tests' FMU builds out of the user's cache."""
-    cache = tmp_path_factory.mktemp("fmu-cache")
+    """Keep the tests' FMU builds out of the user's cache: one fresh cache per session, shared by the
+    session's pytest-xdist workers (the cache's own file locks make concurrent builds build once, as for
+    any processes sharing a cache), so each controller, FMU and C core is compiled once, not once per worker."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        cache = tmp_path_factory.getbasetemp().parent / "fmu-cache"  # the session's folder, above each worker's
+        cache.mkdir(exist_ok=True)
+    else:
+        cache = tmp_path_factory.mktemp("fmu-cache")
     old = os.environ.get("COOPCL_CACHE")
     os.environ["COOPCL_CACHE"] = str(cache)
     yield cache
@@ -93,3 +99,14 @@ def short_runs_every_step(tmp_path_factory):
         return done[name]
 
     return get
+
+
+def builtin_scenarios(fast: tuple[str, ...]) -> list:
+    """Every built-in scenario as a parameter; those not in ``fast`` (one per distinct code path the test
+    exercises) marked ``slow``: ``make test`` runs the fast ones, ``make test-slow`` the rest (docs/testing.md)."""
+    from coopcl.orchestrator.scenario import builtin_names
+
+    names = builtin_names()
+    missing = [n for n in fast if n not in names]
+    assert not missing, f"not built-in scenarios: {missing}"
+    return [pytest.param(n, id=n, marks=() if n in fast else pytest.mark.slow) for n in names]

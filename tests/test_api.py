@@ -218,6 +218,7 @@ def test_plot_writes_the_figures_and_figures_returns_them(tmp_path):
 
 
 # ------------------------------------------------------------------ the example
+@pytest.mark.slow  # the example's two runs in a subprocess
 def test_the_first_steps_example_runs_with_the_public_api_only(tmp_path):
     """examples/first_steps.py, in a subprocess (about 4 s): it imports coopcl alone, and its two runs estimate
     the two payload masses they were given."""

@@ -109,7 +109,7 @@ def cache(tmp_path, fmu_cache, fmu2):
 
     cached_core_library()  # built once per session, like fmu2
     root = tmp_path / "cache"
-    shutil.copytree(fmu_cache, root, symlinks=True)
+    shutil.copytree(fmu_cache, root, symlinks=True, ignore=shutil.ignore_patterns(".build-*"))  # not another worker's build in progress
     (tmp_path / "beside.txt").write_text("keep me\n")
     return root
 

@@ -9,8 +9,9 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import builtin_scenarios
 from coopcl.orchestrator.master import run_scenario
-from coopcl.orchestrator.scenario import builtin_names, load_scenario
+from coopcl.orchestrator.scenario import load_scenario
 
 
 def _run(scn, out, loop: str, monkeypatch, **options):
@@ -28,7 +29,10 @@ def _same_runs(a, b, pa, pb) -> None:
     assert {k: v for k, v in a.summary.items() if k not in drop} == {k: v for k, v in b.summary.items() if k not in drop}
 
 
-@pytest.mark.parametrize("name", builtin_names())
+# fast: point, quadrotor, tether, sensor noise, a controller through its FMU (the events: the FMU test below);
+# every other scenario in the slow tier
+@pytest.mark.parametrize("name", builtin_scenarios(("paper-example-1", "quadrotor-example-1", "tethered-payload",
+                                                    "noisy-sensors", "baseline-no-estimation")))
 def test_every_builtin_short_run_is_the_same_bytes_in_both_loops(short_runs_every_step, tmp_path, monkeypatch, name):
     """The session's short run of each built-in scenario (every step logged) came from the C loop; the Python
     loop writes the same log, byte for byte, and the same summary."""

@@ -37,6 +37,7 @@ def test_the_page_has_the_three_ways_and_saves_each_file():
                      "fmi2.c", "make_fmu.py", "velocity_p_c.toml"]
 
 
+@pytest.mark.slow  # every block of docs/controllers.md, builds included
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 def test_every_block_of_the_tutorial_runs(tmp_path, fmu_cache):
     env = {**os.environ, "PATH": f"{os.path.dirname(sys.executable)}{os.pathsep}{os.environ['PATH']}",

@@ -39,8 +39,10 @@ def fmu2_v3(fmu_cache):
 
 # ------------------------------------------------------------------ self-describing, valid
 
-@pytest.mark.parametrize("version", [2, 3])
-@pytest.mark.parametrize("n", [1, 2, 5, 32])
+# N = 32 in FMI 3 (its build and its 1200 variables validated) in the slow tier; FMI 3 at N = 1, 2, 5 and N = 32
+# in FMI 2 here
+@pytest.mark.parametrize("n, version", [*((n, v) for v in (2, 3) for n in (1, 2, 5, 32) if (n, v) != (32, 3)),
+                                        pytest.param(32, 3, marks=pytest.mark.slow)])
 def test_model_description_is_valid_and_complete(n, version, fmu_cache):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
@@ -418,6 +420,7 @@ def test_a_bad_fmu_is_one_line_exit_2_and_leaves_nothing(tmp_path, fmu2, fmu1, w
     assert not (tmp_path / "run" / "log.csv").exists()
 
 
+@pytest.mark.slow  # a cache of its own: the controller and the FMU compiled again, and a CLI run
 def test_a_damaged_cached_fmu_is_rebuilt_not_used(tmp_path):
     cache = tmp_path / "cache"
     env = {**os.environ, "COOPCL_CACHE": str(cache)}

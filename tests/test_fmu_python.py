@@ -215,6 +215,7 @@ def _rss_kib() -> int:
         return int(fh.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
 
 
+@pytest.mark.slow  # 50 pythonfmu instances, RSS measured
 def test_fifty_instantiate_reset_free_cycles(fmu2):
     """50 x (instantiate, initialise, 5 steps, reset, initialise, 5 steps, free): same outputs every
     cycle, before and after reset; sys.path does not grow; RSS does not grow, and the Python objects

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import excited_inputs
+from conftest import builtin_scenarios, excited_inputs
 from coopcl.controller_fmu import parameters as P
 from coopcl.controller_fmu.core import CLController, ConfigError, ControllerConfig, parameter_vector, signal_names
 from coopcl.controller_fmu.native import NativeController, NativeError
@@ -94,7 +94,9 @@ def test_gamma_stays_bounded_without_excitation(impl):
     ctl = make(cfg, impl)
     u = inputs(2, [0, 0, 0], np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)), [0, 0, 0])
     h = 0.01
-    for k in range(3000):  # 30 s: unbounded, Gamma would reach 1e3 e^30
+    # 15 s: unbounded, Gamma would reach 1e3 e^15 = 3e9; the guard (1e5) engages at 4.6 s and then holds
+    # for the 10 s after it (a clamp applied at every step; 30 s proved no more, at twice the cost)
+    for k in range(1500):
         y = ctl.step(k * h, h, u)
     assert np.all(np.isfinite(y))
     assert ctl.gamma_agents.max() <= 1e5 * (1 + 1e-12)
@@ -158,7 +160,8 @@ def test_the_time_and_step_must_be_the_controllers(impl):
     ctl.step(1e-3 * (1 + 1e-15), 1e-3, excited_inputs(1, 1e-3))  # a master's few ulp: accepted
 
 
-@pytest.mark.parametrize("impl, n", [("c", 2), ("c", 12), ("python", 2)])
+# the Python reference steps 9000 times here: the slow tier (its state format is also held by the C one's)
+@pytest.mark.parametrize("impl, n", [("c", 2), ("c", 12), pytest.param("python", 2, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("through_bytes", [False, True])
 def test_state_restore_replays_bit_for_bit(impl, n, through_bytes):
     """Save at 3 s (stacks full, CL on), run to 5 s; restore into a fresh controller, run again: same bytes."""
@@ -265,7 +268,9 @@ def _compare(y_c: np.ndarray, y_py: np.ndarray, lam_max: np.ndarray, n: int, wha
     return float(dev[j])
 
 
-@pytest.mark.parametrize("name", __import__("coopcl.orchestrator.scenario", fromlist=["x"]).builtin_names())
+# fast: the point plant, the quadrotors (applied forces connected), the baseline controller (its own law);
+# every other scenario in the slow tier (the Python reference steps ~1 ms a step, 2000+ steps each)
+@pytest.mark.parametrize("name", builtin_scenarios(("paper-example-1", "quadrotor-example-1", "baseline-no-estimation")))
 def test_c_and_the_python_reference_agree_on_every_builtin_short_run(short_runs_every_step, name):
     """The inputs the C controller saw in the built-in scenario's short run (2 s, every step), replayed
     through a fresh C controller (the log's outputs, bit for bit) and the Python reference in lockstep: the

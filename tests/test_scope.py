@@ -53,6 +53,7 @@ def test_planar_run_stays_in_the_plane(tmp_path):
         assert np.all(df[c] == 0.0), c
 
 
+@pytest.mark.slow  # two long runs: the convergence needs their length
 def test_concurrent_learning_is_what_makes_parameters_converge(tmp_path):
     on, _ = run("paper-example-1", tmp_path / "on")
     off, _ = run("paper-example-1-no-cl", tmp_path / "off")

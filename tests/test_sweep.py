@@ -66,6 +66,7 @@ def coopcl(*args, **kw):
 
 
 # ------------------------------------------------------------------ the study file
+@pytest.mark.slow  # 600 runs' scenarios resolved three times
 def test_issue_form_expands_reproducibly(tmp_path):
     path = write(tmp_path, ISSUE_FORM)
     a, b = load_study(path), load_study(path)
@@ -173,6 +174,7 @@ def local_six(tmp_path_factory, fmu_cache):
     return study, tmp / "local", res
 
 
+@pytest.mark.slow  # the LocalCluster study of the local_six fixture
 def test_local_cluster_study_csv_matches_run_folders(local_six):
     study, out, res = local_six
     assert (res.total, res.completed, res.failed, res.skipped, res.interrupted) == (6, 6, 0, 0, False)
@@ -199,12 +201,14 @@ def test_local_cluster_study_csv_matches_run_folders(local_six):
     assert not list((out / "runs").glob(".*"))
 
 
+@pytest.mark.slow  # the LocalCluster study (local_six)
 def test_a_finished_study_folder_is_not_overwritten_without_resume(local_six, capsys):
     _, out, _ = local_six
     assert coopcl_main(["sweep", str(out / "study.toml"), "--out", str(out)]) == 2
     assert "already holds a study; continue it with --resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # the LocalCluster study (local_six)
 def test_the_study_folder_re_runs_from_anywhere(local_six, monkeypatch):
     """study.toml and base.toml in the study folder expand to the same runs, from any folder."""
     study, out, _ = local_six
@@ -239,6 +243,7 @@ def test_a_study_with_relative_paths_is_self_contained(tmp_path, monkeypatch):
     assert copy.description == "relative" and copy.name == "study"
 
 
+@pytest.mark.slow  # the LocalCluster study (local_six)
 def test_resume_refuses_a_folder_of_another_study(local_six, tmp_path, capsys):
     _, out, _ = local_six
     other = write(tmp_path, SIX.replace("duration = 1.5", "duration = 1.0"))
@@ -247,6 +252,7 @@ def test_resume_refuses_a_folder_of_another_study(local_six, tmp_path, capsys):
     assert len(err) == 1 and "holds another study (its study.toml differs from" in err[0] and "in set" in err[0], err
 
 
+@pytest.mark.slow  # the LocalCluster study (local_six)
 def test_resume_keeps_only_intact_run_folders(local_six, tmp_path):
     """What --resume keeps (its own result: completed or diverged) and what it runs again, with why.
     The end-to-end path (a damaged folder run again by a real cluster) is in the SIGINT test."""
@@ -280,6 +286,7 @@ def test_resume_keeps_only_intact_run_folders(local_six, tmp_path):
     assert rows[specs[4].name]["status"] == "failed"
 
 
+@pytest.mark.slow  # the LocalCluster study (local_six)
 def test_a_study_run_equals_the_same_run_in_this_process(local_six, tmp_path):
     study, out, _ = local_six
     spec = study.runs[4]  # N = 3
@@ -339,6 +346,7 @@ def dask_scheduler(tmp_path, fmu_cache):
             _kill_group(p)
 
 
+@pytest.mark.slow  # a Dask scheduler and workers in subprocesses, and local_six
 def test_scheduler_results_equal_local_bit_for_bit(local_six, dask_scheduler, tmp_path):
     study, local, _ = local_six
     out = tmp_path / "remote"
@@ -386,6 +394,7 @@ duration = 2.0
 """
 
 
+@pytest.mark.slow  # two coopcl sweep processes on a LocalCluster
 def test_sigint_then_resume_loses_nothing_and_repeats_nothing(tmp_path):
     path = write(tmp_path, TEN)
     out = tmp_path / "out"
@@ -435,6 +444,7 @@ def test_sigint_then_resume_loses_nothing_and_repeats_nothing(tmp_path):
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(s.name for s in study.runs)
 
 
+@pytest.mark.slow  # two coopcl sweep processes on a LocalCluster
 def test_a_diverging_run_is_marked_failed_and_the_others_finish(tmp_path):
     # K = 1e6 with h = 1 ms: K h / m >> 2, the explicit velocity loop blows up within a few steps.
     path = write(tmp_path, 'base = "paper-example-1"\n[set]\nduration = 1.0\n[grid]\n'

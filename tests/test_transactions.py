@@ -96,7 +96,9 @@ def _one(zygote: Zygote, tmp: Path, setup, argv, at: float, sig: str) -> tuple[i
     return code, err.read_text(), float(cpu.read_text()) if cpu.exists() else None
 
 
-@pytest.mark.parametrize("what", list(COMMANDS))
+# animate-and-encode (matplotlib and ffmpeg at every counted point) in the slow tier
+@pytest.mark.parametrize("what", [pytest.param(w, marks=pytest.mark.slow) if w == "animate-and-encode" else w
+                                  for w in COMMANDS])
 def test_a_signal_at_any_point_leaves_nothing_half_written(what, tmp_path, zygote):
     setup, argv, check, points = COMMANDS[what]
     code, err, cpu = _one(zygote, tmp_path / "whole", setup, argv, 0.0, "SIGINT")  # no signal: its CPU time
@@ -126,7 +128,7 @@ def test_a_damaged_cache_costs_a_rebuild_with_a_warning(tmp_path, fmu_cache):
     cached_core_library()
     _library()
     cache = tmp_path / "cache"
-    shutil.copytree(fmu_cache, cache)
+    shutil.copytree(fmu_cache, cache, ignore=shutil.ignore_patterns(".build-*"))  # not another worker's build in progress
     (lib,) = cache.glob("lib/*/libcoopcl_csvtext.so")
     data = bytearray(lib.read_bytes())
     data[len(data) // 2:len(data) // 2 + 8] = bytes(8)
