@@ -39,10 +39,9 @@ def fmu2_v3(fmu_cache):
 
 # ------------------------------------------------------------------ self-describing, valid
 
-# N = 32 in FMI 3 (its build and its 1200 variables validated) in the slow tier; FMI 3 at N = 1, 2, 5 and N = 32
-# in FMI 2 here
-@pytest.mark.parametrize("n, version", [*((n, v) for v in (2, 3) for n in (1, 2, 5, 32) if (n, v) != (32, 3)),
-                                        pytest.param(32, 3, marks=pytest.mark.slow)])
+# N = 32 (its build and its 1200-odd variables validated, 10-20 s each) in the slow tier; N = 1, 2, 5 here
+@pytest.mark.parametrize("n, version", [*((n, v) for v in (2, 3) for n in (1, 2, 5)),
+                                        *(pytest.param(32, v, marks=pytest.mark.slow) for v in (2, 3))])
 def test_model_description_is_valid_and_complete(n, version, fmu_cache):
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
