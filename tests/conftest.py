@@ -110,3 +110,24 @@ def builtin_scenarios(fast: tuple[str, ...]) -> list:
     missing = [n for n in fast if n not in names]
     assert not missing, f"not built-in scenarios: {missing}"
     return [pytest.param(n, id=n, marks=() if n in fast else pytest.mark.slow) for n in names]
+
+
+@pytest.fixture(scope="module")
+def forked_cli(fmu_cache):
+    """``forked_cli(tmp_path, *args)``: ``coopcl ARGS`` from the repository in a child forked from one process
+    that imported the command line once (tests/cli_zygote.py: the child's own pid, cwd, environment, files and
+    exit code), as a CompletedProcess; for tables of cases whose answer a fresh interpreter gives the same."""
+    import subprocess
+
+    from test_error_table import Zygote
+
+    zygote = Zygote()
+
+    def run(tmp_path: Path, *args, cwd: Path = ROOT, timeout: float = 120) -> subprocess.CompletedProcess:
+        argv = [str(a) for a in args]
+        out, err = tmp_path / "forked-stdout.txt", tmp_path / "forked-stderr.txt"
+        code = zygote.wait(zygote.start(argv, cwd, {}, out, err), timeout)
+        return subprocess.CompletedProcess(argv, code, out.read_text(), err.read_text())
+
+    yield run
+    zygote.close()

@@ -89,13 +89,18 @@ def test_valid_base_document_is_valid(tmp_path):
      "agents: missing"),
     ('this is not toml', "not valid TOML"),
 ])
-def test_bad_scenario_is_one_clear_line(tmp_path, text, expect):
+def test_bad_scenario_is_one_clear_line(tmp_path, forked_cli, text, expect):
+    """Each in a child forked from one process that imported the command line (conftest's forked_cli); the
+    last in a fresh interpreter too, with the same answer."""
     path = tmp_path / "bad.toml"
     path.write_text(text)
     if expect is None:  # an integer where a float is expected is fine
-        assert coopcl("validate", path).returncode == 0
+        assert forked_cli(tmp_path, "validate", path).returncode == 0
         return
-    r = coopcl("run", path, "--out", tmp_path / "out")
+    r = forked_cli(tmp_path, "run", path, "--out", tmp_path / "out")
+    if text == "this is not toml":
+        fresh = coopcl("run", path, "--out", tmp_path / "out")
+        assert (fresh.returncode, fresh.stdout, fresh.stderr) == (r.returncode, r.stdout, r.stderr)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr

@@ -15,7 +15,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import ROOT, scenario_file
-from test_error_table import Zygote
 from coopcl.orchestrator.master import run_scenario
 from coopcl.orchestrator.scenario import ScenarioError, load_scenario, resolve
 
@@ -87,40 +86,24 @@ def coopcl(*args):
                           text=True, cwd=ROOT)
 
 
-@pytest.fixture(scope="module")
-def zygote(fmu_cache):
-    """The command line imported once, one forked child per command (tests/cli_zygote.py)."""
-    z = Zygote()
-    yield z
-    z.close()
-
-
-def coopcl_forked(zygote, tmp_path, *args):
-    """``coopcl ARGS`` from the repository, as ``coopcl`` does, in a child the zygote forks."""
-    argv = [str(a) for a in args]
-    out, err = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
-    code = zygote.wait(zygote.start(argv, ROOT, {}, out, err), 120)
-    return subprocess.CompletedProcess(argv, code, out.read_text(), err.read_text())
-
-
 def test_the_bad_input_table_is_big_enough():
     assert len(BAD) >= 25
 
 
 @pytest.mark.parametrize("doc,key,reason", BAD, ids=[f"{i:02d}-{b[1] or 'toml'}" for i, b in enumerate(BAD)])
-def test_bad_scenario_exit_2_one_line(tmp_path, zygote, doc, key, reason):
-    """Each in a child forked from one process that imported the command line (the first and the last in
-    a fresh interpreter too: the same answer; test_error_table does so for its whole table)."""
+def test_bad_scenario_exit_2_one_line(tmp_path, forked_cli, doc, key, reason):
+    """Each in a child forked from one process that imported the command line (conftest's forked_cli); the
+    first and the last in a fresh interpreter too, with the same answer."""
     path = tmp_path / "bad.toml"
     path.write_text(doc)
     out = tmp_path / "run"
     if doc in (BAD[0][0], BAD[-1][0]):
         r = coopcl("run", path, "--out", out)
         assert not (out / "summary.json").exists()
-        forked = coopcl_forked(zygote, tmp_path, "run", path, "--out", out)
+        forked = forked_cli(tmp_path, "run", path, "--out", out)
         assert (forked.returncode, forked.stdout, forked.stderr) == (r.returncode, r.stdout, r.stderr)
     else:
-        r = coopcl_forked(zygote, tmp_path, "run", path, "--out", out)
+        r = forked_cli(tmp_path, "run", path, "--out", out)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
