@@ -24,15 +24,16 @@ demo: $(STAMP)
 # (long runs, every built-in scenario against the readable references, Dask, tutorials: docs/testing.md);
 # `make test-all` both at once. Python's bytecode cache is on for them (in build/pycache) even where the
 # environment turns it off: pytest's assertion rewriting and every subprocess's imports are then compiled once.
+# --dist loadgroup: the tests that share a module's costly fixture (an xdist_group) run on one worker.
 PYTEST := env -u PYTHONDONTWRITEBYTECODE PYTHONPYCACHEPREFIX=$(CURDIR)/build/pycache $(BIN)/python -m pytest
 test: $(STAMP)
-	$(PYTEST) -q -n 2 -m "not slow"
+	$(PYTEST) -q -n 2 --dist loadgroup -m "not slow"
 
 test-slow: $(STAMP)
-	$(PYTEST) -q -n 2 -m slow
+	$(PYTEST) -q -n 2 --dist loadgroup -m slow
 
 test-all: $(STAMP)
-	$(PYTEST) -q -n 2
+	$(PYTEST) -q -n 2 --dist loadgroup
 
 # The lowest versions pyproject.toml allows (uv's --resolution lowest-direct), in a fresh venv of a
 # non-editable install: paper example 1 from outside the repository, and the short-reference tests (the

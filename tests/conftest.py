@@ -103,13 +103,16 @@ def short_runs_every_step(tmp_path_factory):
 
 def builtin_scenarios(fast: tuple[str, ...]) -> list:
     """Every built-in scenario as a parameter; those not in ``fast`` (one per distinct code path the test
-    exercises) marked ``slow``: ``make test`` runs the fast ones, ``make test-slow`` the rest (docs/testing.md)."""
+    exercises) marked ``slow``: ``make test`` runs the fast ones, ``make test-slow`` the rest (docs/testing.md).
+    Each scenario's tests go to one pytest-xdist worker (``--dist loadgroup``), which makes its session's short
+    run (short_runs_every_step) once."""
     from coopcl.orchestrator.scenario import builtin_names
 
     names = builtin_names()
     missing = [n for n in fast if n not in names]
     assert not missing, f"not built-in scenarios: {missing}"
-    return [pytest.param(n, id=n, marks=() if n in fast else pytest.mark.slow) for n in names]
+    return [pytest.param(n, id=n, marks=[pytest.mark.xdist_group(f"short-run-{n}"),
+                                         *(() if n in fast else [pytest.mark.slow])]) for n in names]
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,9 @@ from coopcl.orchestrator.compare import compare_logs
 from coopcl.orchestrator.master import run_scenario
 from coopcl.orchestrator.scenario import load_scenario
 
+# the module's tests on one pytest-xdist worker (--dist loadgroup): its fixture (example1_run) made once
+pytestmark = pytest.mark.xdist_group("test_acceptance")
+
 
 def check_claims(s: dict):
     assert s["status"] == "completed"

@@ -5,6 +5,9 @@ import pytest
 
 from coopcl.orchestrator.cli import main as coopcl_main
 
+# the module's tests on one pytest-xdist worker (--dist loadgroup): its fixture (example_run) made once
+pytestmark = pytest.mark.xdist_group("test_animate")
+
 
 @pytest.fixture(scope="module")
 def example_run(tmp_path_factory, fmu2):

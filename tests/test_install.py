@@ -18,6 +18,9 @@ import pytest
 
 from conftest import ROOT
 
+# the module's tests on one pytest-xdist worker (--dist loadgroup): its fixture (installed: the wheel) made once
+pytestmark = pytest.mark.xdist_group("test_install")
+
 
 def _run(args, cwd, **kw):
     return subprocess.run([str(a) for a in args], cwd=cwd, capture_output=True, text=True, timeout=300, **kw)

@@ -9,6 +9,9 @@ PER_AGENT = ("velocity.png", "drag_error.png", "contact_force.png", "contact_for
              "contact_force_error_setpoint.png", "lambda_min.png", "paths.png")
 from coopcl.orchestrator.estimates import ESTIMATE_COLUMNS  # noqa: E402
 
+# the module's tests on one pytest-xdist worker (--dist loadgroup): its fixture (three_run, drawn) made once
+pytestmark = pytest.mark.xdist_group("test_plots")
+
 ESTIMATES = tuple(ESTIMATE_COLUMNS)
 
 

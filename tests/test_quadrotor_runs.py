@@ -11,6 +11,9 @@ from conftest import ROOT
 from coopcl.orchestrator.master import SaturationWarning, run_scenario
 from coopcl.orchestrator.scenario import dumps_toml, load_scenario
 
+# the module's tests on one pytest-xdist worker (--dist loadgroup): its fixture (quad_run) made once
+pytestmark = pytest.mark.xdist_group("test_quadrotor_runs")
+
 
 def quad_scenario(**top):
     return load_scenario("quadrotor-example-1", **top)

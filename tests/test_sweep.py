@@ -174,6 +174,7 @@ def local_six(tmp_path_factory, fmu_cache):
     return study, tmp / "local", res
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study of the local_six fixture
 def test_local_cluster_study_csv_matches_run_folders(local_six):
     study, out, res = local_six
@@ -201,6 +202,7 @@ def test_local_cluster_study_csv_matches_run_folders(local_six):
     assert not list((out / "runs").glob(".*"))
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study (local_six)
 def test_a_finished_study_folder_is_not_overwritten_without_resume(local_six, capsys):
     _, out, _ = local_six
@@ -208,6 +210,7 @@ def test_a_finished_study_folder_is_not_overwritten_without_resume(local_six, ca
     assert "already holds a study; continue it with --resume" in capsys.readouterr().err
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study (local_six)
 def test_the_study_folder_re_runs_from_anywhere(local_six, monkeypatch):
     """study.toml and base.toml in the study folder expand to the same runs, from any folder."""
@@ -243,6 +246,7 @@ def test_a_study_with_relative_paths_is_self_contained(tmp_path, monkeypatch):
     assert copy.description == "relative" and copy.name == "study"
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study (local_six)
 def test_resume_refuses_a_folder_of_another_study(local_six, tmp_path, capsys):
     _, out, _ = local_six
@@ -252,6 +256,7 @@ def test_resume_refuses_a_folder_of_another_study(local_six, tmp_path, capsys):
     assert len(err) == 1 and "holds another study (its study.toml differs from" in err[0] and "in set" in err[0], err
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study (local_six)
 def test_resume_keeps_only_intact_run_folders(local_six, tmp_path):
     """What --resume keeps (its own result: completed or diverged) and what it runs again, with why.
@@ -286,6 +291,7 @@ def test_resume_keeps_only_intact_run_folders(local_six, tmp_path):
     assert rows[specs[4].name]["status"] == "failed"
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # the LocalCluster study (local_six)
 def test_a_study_run_equals_the_same_run_in_this_process(local_six, tmp_path):
     study, out, _ = local_six
@@ -346,6 +352,7 @@ def dask_scheduler(tmp_path, fmu_cache):
             _kill_group(p)
 
 
+@pytest.mark.xdist_group("local_six")  # one worker makes the LocalCluster study once
 @pytest.mark.slow  # a Dask scheduler and workers in subprocesses, and local_six
 def test_scheduler_results_equal_local_bit_for_bit(local_six, dask_scheduler, tmp_path):
     study, local, _ = local_six
