@@ -14,8 +14,14 @@ ROOT = HERE.parent
 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_cache(tmp_path_factory):
-    """Keep the tests' FMU builds out of the user's cache."""
-    cache = tmp_path_factory.mktemp("fmu-cache")
+    """Keep the tests' FMU builds out of the user's cache: one fresh cache per session, shared by the
+    session's pytest-xdist workers (the cache's own file locks make concurrent builds build once, as for
+    any processes sharing a cache), so each controller, FMU and C core is compiled once, not once per worker."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        cache = tmp_path_factory.getbasetemp().parent / "fmu-cache"  # the session's folder, above each worker's
+        cache.mkdir(exist_ok=True)
+    else:
+        cache = tmp_path_factory.mktemp("fmu-cache")
     old = os.environ.get("COOPCL_CACHE")
     os.environ["COOPCL_CACHE"] = str(cache)
     yield cache
@@ -93,3 +99,38 @@ def short_runs_every_step(tmp_path_factory):
         return done[name]
 
     return get
+
+
+def builtin_scenarios(fast: tuple[str, ...]) -> list:
+    """Every built-in scenario as a parameter; those not in ``fast`` (one per distinct code path the test
+    exercises) marked ``slow``: ``make test`` runs the fast ones, ``make test-slow`` the rest (docs/testing.md).
+    Each scenario's tests go to one pytest-xdist worker (``--dist loadgroup``), which makes its session's short
+    run (short_runs_every_step) once."""
+    from coopcl.orchestrator.scenario import builtin_names
+
+    names = builtin_names()
+    missing = [n for n in fast if n not in names]
+    assert not missing, f"not built-in scenarios: {missing}"
+    return [pytest.param(n, id=n, marks=[pytest.mark.xdist_group(f"short-run-{n}"),
+                                         *(() if n in fast else [pytest.mark.slow])]) for n in names]
+
+
+@pytest.fixture(scope="module")
+def forked_cli(fmu_cache):
+    """``forked_cli(tmp_path, *args)``: ``coopcl ARGS`` from the repository in a child forked from one process
+    that imported the command line once (tests/cli_zygote.py: the child's own pid, cwd, environment, files and
+    exit code), as a CompletedProcess; for tables of cases whose answer a fresh interpreter gives the same."""
+    import subprocess
+
+    from test_error_table import Zygote
+
+    zygote = Zygote()
+
+    def run(tmp_path: Path, *args, cwd: Path = ROOT, timeout: float = 120) -> subprocess.CompletedProcess:
+        argv = [str(a) for a in args]
+        out, err = tmp_path / "forked-stdout.txt", tmp_path / "forked-stderr.txt"
+        code = zygote.wait(zygote.start(argv, cwd, {}, out, err), timeout)
+        return subprocess.CompletedProcess(argv, code, out.read_text(), err.read_text())
+
+    yield run
+    zygote.close()

@@ -91,11 +91,19 @@ def test_the_bad_input_table_is_big_enough():
 
 
 @pytest.mark.parametrize("doc,key,reason", BAD, ids=[f"{i:02d}-{b[1] or 'toml'}" for i, b in enumerate(BAD)])
-def test_bad_scenario_exit_2_one_line(tmp_path, doc, key, reason):
+def test_bad_scenario_exit_2_one_line(tmp_path, forked_cli, doc, key, reason):
+    """Each in a child forked from one process that imported the command line (conftest's forked_cli); the
+    first and the last in a fresh interpreter too, with the same answer."""
     path = tmp_path / "bad.toml"
     path.write_text(doc)
     out = tmp_path / "run"
-    r = coopcl("run", path, "--out", out)
+    if doc in (BAD[0][0], BAD[-1][0]):
+        r = coopcl("run", path, "--out", out)
+        assert not (out / "summary.json").exists()
+        forked = forked_cli(tmp_path, "run", path, "--out", out)
+        assert (forked.returncode, forked.stdout, forked.stderr) == (r.returncode, r.stdout, r.stderr)
+    else:
+        r = forked_cli(tmp_path, "run", path, "--out", out)
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
@@ -120,6 +128,7 @@ _values = st.recursive(_scalars, lambda inner: st.one_of(st.lists(inner, max_siz
                        max_leaves=8)
 
 
+@pytest.mark.slow  # 300 hypothesis documents
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(["", "payload", "contact", "desired_velocity", "controller", "agents",
                                            "noise", "watchdog", "wind", "plant"]),
