@@ -2,7 +2,7 @@
 
 A folder given as ``--out`` must be a folder (or not exist yet) on a real file system, not
 a file, not a dangling symbolic link and not in a pseudo-file system such as /proc or /sys.
-While a run (or a study) writes into it, it holds an exclusive lock (``flock``, as ``filelock`` takes it, on
+While a run (or a study) writes into it, it holds an exclusive lock (``filelock`` on
 ``.coopcl.lock`` in the folder, which names the holder: pid, host, start time); a second run
 into the same folder is refused at once, naming the holder. The lock goes when the process
 ends, however it ends (the operating system drops it), so a crash never leaves a folder
@@ -24,7 +24,6 @@ This module knows nothing about what a run computes.
 from __future__ import annotations
 
 import datetime
-import errno
 import json
 import os
 import secrets
@@ -103,82 +102,10 @@ def check_out_dir(out_dir: str | Path, what: str = "run folder") -> Path:
 _HELD: set = set()
 
 
-class _Busy(Exception):
-    """Another process holds the lock."""
-
-
-class _Flock:
-    """An exclusive, non-blocking ``flock`` on one file (POSIX): the lock ``filelock`` takes there, so the two
-    exclude each other, without importing filelock (a measurable part of a short run's start-up: docs/decisions.md,
-    "Start-up"). Where the file system has no ``flock`` (ENOSYS, EOPNOTSUPP), :func:`_file_lock` uses filelock."""
-
-    def __init__(self, path: str):
-        self.path = path
-        self._fd = None
-
-    def acquire(self) -> None:
-        import fcntl
-
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                raise _Busy() from None
-            raise
-        self._fd = fd
-
-    def release(self) -> None:
-        if self._fd is not None:
-            import fcntl
-
-            try:
-                fcntl.flock(self._fd, fcntl.LOCK_UN)
-            finally:
-                os.close(self._fd)
-                self._fd = None
-
-
-class _FileLock:
-    """filelock's lock, for a platform or file system without ``flock``."""
-
-    def __init__(self, path: str):
-        import filelock
-
-        self._lock = filelock.FileLock(path, timeout=0)
-        self._timeout = filelock.Timeout
-
-    def acquire(self) -> None:
-        try:
-            self._lock.acquire()
-        except self._timeout:
-            raise _Busy() from None
-
-    def release(self) -> None:
-        self._lock.release()
-
-
-def _file_lock(path: str):
-    """The lock on ``path``, taken (or :class:`_Busy`, or the OSError that prevented it)."""
-    if os.name == "posix":
-        lock = _Flock(path)
-        try:
-            lock.acquire()
-            return lock
-        except OSError as exc:
-            if exc.errno not in (errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOLCK):
-                raise
-    lock = _FileLock(path)
-    lock.acquire()
-    return lock
-
-
 class FolderLock:
     """An exclusive lock on a folder, held from ``acquire`` to ``release`` (or the process's end).
 
-    ``flock`` on ``FOLDER/.coopcl.lock`` on POSIX (filelock's lock there), else ``filelock``'s (``msvcrt.locking``
-    on Windows);
+    ``filelock`` on ``FOLDER/.coopcl.lock`` (``flock`` on POSIX, ``msvcrt.locking`` on Windows);
     the file holds the holder's pid, host and start time, for the message that refuses the next
     one. Creates the folder if needed (``created``: the folders it made, deepest first).
     """
@@ -191,6 +118,8 @@ class FolderLock:
         self._lock = None
 
     def acquire(self) -> FolderLock:
+        import filelock
+
         p = Path(os.path.abspath(self.folder))
         created = []
         while not os.path.lexists(p) and p != p.parent:
@@ -202,9 +131,10 @@ class FolderLock:
             raise RunFolderError(f"{self.folder}: cannot create the folder ({exc.strerror})") from None
         self.created = created
         for _attempt in range(100):
+            lock = filelock.FileLock(str(self.path), timeout=0)
             try:
-                lock = _file_lock(str(self.path))
-            except _Busy:
+                lock.acquire()
+            except filelock.Timeout:
                 self._forget_created()
                 holder = _read_holder(self.path)
                 raise RunFolderError(f"{self.folder}: in use by another coopcl {holder or 'process'}; wait for "

@@ -16,10 +16,9 @@ from pathlib import Path
 import pytest
 
 # Modules a run does not use: the tools (figures, tables, progress bars, studies, videos, the pythonfmu build, the
-# environments, the second engine) and what the start-up reads without (importlib.metadata; filelock on POSIX).
+# environments, the second engine) and what the start-up reads without (importlib.metadata).
 NOT_IN_A_RUN = ("matplotlib", "pandas", "dask", "distributed", "tqdm", "imageio", "imageio_ffmpeg", "pythonfmu",
-                "gymnasium", "pettingzoo", "mujoco", "scipy", "PIL", "importlib.metadata",
-                *(("filelock",) if os.name == "posix" else ()))
+                "gymnasium", "pettingzoo", "mujoco", "scipy", "PIL", "importlib.metadata")
 
 _PROBE = """
 import json, sys
