@@ -26,9 +26,8 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import secrets
+import platform
 import shutil
-import socket
 import sys
 from pathlib import Path
 
@@ -155,7 +154,7 @@ class FolderLock:
         try:
             with open(self.path, "r+") as fh:  # under the lock: nobody else writes it
                 fh.truncate(0)
-                fh.write(f"{self.what} (pid {os.getpid()} on {socket.gethostname()}, started {started})\n")
+                fh.write(f"{self.what} (pid {os.getpid()} on {platform.node()}, started {started})\n")
         except OSError:  # a platform whose lock forbids a second handle: the lock still holds, unnamed
             pass
         return self
@@ -313,7 +312,7 @@ class RunTransaction:
             check_replaceable(self.out, self.scenario_text, self.overwrite, str(self.given))
             self._recover()
             self.swap = self._can_swap()
-            tag = f"{STAGING_TAG}{os.getpid()}-{secrets.token_hex(4)}"
+            tag = f"{STAGING_TAG}{os.getpid()}-{os.urandom(4).hex()}"
             self.staging = (self.out.with_name(f".{self.out.name}{tag}") if self.swap else self.out / tag)
             self.staging.mkdir()
         except BaseException:
@@ -395,7 +394,7 @@ def _exchange(a: Path, b: Path) -> None:
     b to a name of its own, a to b, that name to a: b exists under its name at every moment but one."""
     if _renameat2(a, b):
         return
-    aside = b.with_name(b.name + STAGING_TAG + "old-" + secrets.token_hex(4))
+    aside = b.with_name(b.name + STAGING_TAG + "old-" + os.urandom(4).hex())
     os.rename(b, aside)
     try:
         os.rename(a, b)

@@ -25,7 +25,7 @@ import re
 import sys
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, make_dataclass
+from dataclasses import MISSING, FrozenInstanceError, dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar, Iterator
@@ -550,14 +550,42 @@ class _Table(Mapping):
 
 
 def _table_class(cls_name: str, keys: tuple[Key, ...], doc: str, extra: tuple = (), base: type = _Table) -> type:
-    """A frozen dataclass with one field per key (and ``extra`` fields, not keys)."""
-    fields = [(k.name, Any) for k in keys] + list(extra)
-    # the docstring given at creation: dataclasses would otherwise make one from inspect.signature (time at import)
-    cls = make_dataclass(cls_name, fields, bases=(base,), namespace={"__doc__": doc}, frozen=True, eq=False,
-                         repr=True)
-    cls.__module__ = __name__
-    cls._keys = tuple(k.name for k in keys)
-    cls._key_set = frozenset(cls._keys)
+    """A frozen class with one attribute per key (and ``extra`` attributes, not keys), built with keyword
+    arguments only: what a frozen dataclass would be, made without generating its methods' code (dataclasses'
+    code generation cost a run's start-up 12 ms for these 15 classes)."""
+    names = tuple(k.name for k in keys)
+    extras = {name: f for name, _type, f in extra}  # name -> dataclasses.field() with its default
+    shown = names + tuple(name for name, f in extras.items() if f.repr)
+    allowed = frozenset(names) | frozenset(extras)
+
+    def __init__(self, **values):
+        unknown = set(values) - allowed
+        if unknown:
+            raise TypeError(f"{cls_name}.__init__() got an unexpected keyword argument {sorted(unknown)[0]!r}")
+        missing = [name for name in names if name not in values]
+        if missing:
+            raise TypeError(f"{cls_name}.__init__() missing required keyword argument {missing[0]!r}")
+        d = self.__dict__
+        for name in names:
+            d[name] = values[name]
+        for name, f in extras.items():
+            d[name] = values[name] if name in values else (f.default if f.default is not MISSING
+                                                           else f.default_factory())
+
+    def __repr__(self):
+        return f"{cls_name}({', '.join(f'{name}={self.__dict__[name]!r}' for name in shown)})"
+
+    def __setattr__(self, name, value):
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name):
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
+    cls = type(cls_name, (base,), {"__doc__": doc, "__module__": __name__, "__qualname__": cls_name,
+                                   "__init__": __init__, "__repr__": __repr__, "__setattr__": __setattr__,
+                                   "__delattr__": __delattr__, "_keys": names, "_key_set": frozenset(names)})
+    for f in (__init__, __repr__, __setattr__, __delattr__):
+        f.__qualname__ = f"{cls_name}.{f.__name__}"
     return cls
 
 
