@@ -94,6 +94,8 @@ results: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
+	$(BIN)/python bench/bench_startup.py
+	$(BIN)/python bench/bench_runs.py --repeat 1
 
 clean:
 	rm -rf $(VENV) build runs .pytest_cache

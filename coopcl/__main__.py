@@ -1,5 +1,5 @@
 """``python -m coopcl``: the ``coopcl`` command."""
-from coopcl.orchestrator.cli import console_main
+from coopcl._command import main
 
 if __name__ == "__main__":
-    console_main()
+    main()

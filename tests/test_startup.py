@@ -144,3 +144,38 @@ def test_every_c_source_a_run_compiles_is_in_the_wheel():
             if not any(fnmatch.fnmatch(rel, g) for g in [*data.get(pkg, ()), *data.get("*", ())]):
                 missing.append(f"{pkg}: {rel}")
     assert missing == []
+
+
+@pytest.mark.parametrize("given, expected", [
+    ({}, {"OPENBLAS_NUM_THREADS": "1"}),
+    ({"OPENBLAS_NUM_THREADS": "4"}, {"OPENBLAS_NUM_THREADS": "4"}),
+    ({"GOTO_NUM_THREADS": "3"}, {"GOTO_NUM_THREADS": "3"}),
+    ({"OMP_NUM_THREADS": "2"}, {"OMP_NUM_THREADS": "2"}),
+    ({"PATH": "/bin"}, {"PATH": "/bin", "OPENBLAS_NUM_THREADS": "1"}),
+])
+def test_the_command_chooses_one_blas_thread_unless_the_user_did(given, expected):
+    from coopcl._command import prepare_environment
+
+    env = dict(given)
+    prepare_environment(env)
+    assert env == expected
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir() or (os.cpu_count() or 1) < 2,
+                    reason="counts the process's threads in /proc/self/task, on more than one core")
+def test_numpy_starts_no_blas_threads_in_the_command(tmp_path):
+    count = "import numpy, os; numpy.ones((4, 4)) @ numpy.ones((4, 4)); print(len(os.listdir('/proc/self/task')))"
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS",
+                                                             "OMP_NUM_THREADS")}
+
+    def threads(code):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env)
+        assert out.returncode == 0, out.stderr
+        return int(out.stdout.split()[-1])
+
+    assert threads(count) > 1  # numpy's OpenBLAS on its own: a thread per core
+    assert threads("from coopcl._command import prepare_environment; prepare_environment()\n" + count) == 1
+    # the command's own entry points go through it
+    from importlib.metadata import entry_points
+    assert [e.value for e in entry_points(group="console_scripts", name="coopcl")] == ["coopcl._command:main"]
+    assert "from coopcl._command import main" in (Path(__file__).parents[1] / "coopcl" / "__main__.py").read_text()
