@@ -21,6 +21,7 @@ from pathlib import Path
 
 from .compare import CompareError, compare_logs
 from .estimates import ESTIMATE_COLUMNS
+from .runfolder import write_text_whole
 
 __all__ = ["varies_plant", "plant_label", "engine_rows", "write_engine_table", "GROUPS", "ENGINE_COLUMNS"]
 
@@ -45,14 +46,12 @@ GROUPS = (
 ENGINE_COLUMNS = ["run", "plant", "step", "reference", *[g[0] for g in GROUPS], "max_relative", "worst_signal"]
 
 
+def _plant_keys(study) -> list[str]:
+    return [k for k in study.grid if k == "plant" or k.startswith("plant.")]
+
+
 def varies_plant(study) -> bool:
-    return any(k == "plant" or k.startswith("plant.") for k in study.grid)
-
-
-def plant_label(scn: dict) -> str:
-    """'engine/integrator' of a resolved scenario, e.g. 'mujoco/rk4'."""
-    p = scn["plant"]
-    return f"{p.get('engine', 'pybullet')}/{p.get('integrator', 'euler')}"
+    return bool(_plant_keys(study))
 
 
 def _plant(scn: dict) -> tuple[str, str]:
@@ -60,11 +59,16 @@ def _plant(scn: dict) -> tuple[str, str]:
     return p.get("engine", "pybullet"), p.get("integrator", "euler")
 
 
+def plant_label(scn: dict) -> str:
+    """'engine/integrator' of a resolved scenario, e.g. 'mujoco/rk4'."""
+    return "/".join(_plant(scn))
+
+
 def engine_rows(study, out_dir: str | Path) -> list[dict]:
     """One row per run off PyBullet's Euler with a PyBullet partner, both run to the end (the others, such as a run
     the watchdog stopped, are left out: study.csv says why)."""
     out_dir = Path(out_dir)
-    plant_keys = [k for k in study.grid if k == "plant" or k.startswith("plant.")]
+    plant_keys = _plant_keys(study)
     key = lambda spec: tuple(repr(v) for k, v in spec.params.items() if k not in plant_keys)  # noqa: E731
     references = {key(s): s for s in study.runs if _plant(s.scenario) == REFERENCE}
     rows = []
@@ -102,5 +106,5 @@ def write_engine_table(study, out_dir: str | Path) -> Path | None:
     for row in engine_rows(study, out_dir):
         w.writerow({k: "" if v is None else (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
     path = Path(out_dir) / "engines.csv"
-    path.write_text(buf.getvalue())
+    write_text_whole(path, buf.getvalue())
     return path

@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import platform
 import warnings
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from .controllers import (ControllerDescription, ControllerError, ParameterError
                           describe, describe_model, open_controller, scenario_parameters, sha256_file)
 from .events import scenario_events
 from .recorder import Recorder
-from .runfolder import RunTransaction, check_out_dir
+from .runfolder import RunTransaction, check_out_dir, write_text_whole
 from .scenario import ScenarioError, dumps_toml
 from .simulator import Interrupts, Simulator
 from .summary import summarise
@@ -214,7 +213,7 @@ def _run(scn: dict, out_dir: Path, stop: Interrupts, *, controller, fmu_path: Pa
     the first step (``stop``) is a KeyboardInterrupt: a run that did not start."""
     mode, obj = controller_choice(scn, controller)
     h = scn["step"]
-    _write_text(out_dir / "scenario.toml", dumps_toml(scn))
+    write_text_whole(out_dir / "scenario.toml", dumps_toml(scn))
     with contextlib.ExitStack() as stack:
         blocks = assemble(scn, mode, fmu_path, stack, obj)
         stop.check()
@@ -233,7 +232,7 @@ def _run(scn: dict, out_dir: Path, stop: Interrupts, *, controller, fmu_path: Pa
 def write_controller_record(out_dir: Path, blocks: Blocks) -> None:
     """fmu.json: the FMU a run steps, its checksum and the parameters it was given (nothing without an FMU)."""
     if blocks.fmu_path is not None:
-        _write_text(out_dir / "fmu.json", json.dumps({
+        write_text_whole(out_dir / "fmu.json", json.dumps({
             "fmu": str(blocks.fmu_path.resolve()), "sha256": sha256_file(blocks.fmu_path),
             "parameters": blocks.parameters}, indent=2) + "\n")
 
@@ -256,7 +255,7 @@ def write_summary(scn, out_dir: Path, blocks: Blocks, recorder, events, outcome,
         "wiring": blocks.wiring_record(), "plant": plant_record, "loop": {"path": outcome.loop, "why": outcome.loop_why},
         "versions": _versions(),
     })
-    _write_text(out_dir / "summary.json", json.dumps(_clean(summary), indent=2) + "\n")
+    write_text_whole(out_dir / "summary.json", json.dumps(_clean(summary), indent=2) + "\n")
     return RunResult(out_dir=out_dir, status=status, summary=summary, message=message)
 
 
@@ -365,12 +364,6 @@ def _saturation(stats: dict, h: float, name: str, duration: float) -> dict:
         warnings.warn(f"{name}: rotor saturation: {parts} (the applied forces differed from F_i)",
                       SaturationWarning, stacklevel=4)
     return out
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _clean(obj):

@@ -34,7 +34,7 @@ from pathlib import Path
 from .scenario import ScenarioError
 
 __all__ = ["RunFolderError", "FolderLock", "RunTransaction", "check_out_dir", "check_replaceable", "run_status",
-           "RUN_FILES", "FIGURE_FILES", "LOCK_NAME"]
+           "RUN_FILES", "FIGURE_FILES", "LOCK_NAME", "write_text_whole"]
 
 LOCK_NAME = ".coopcl.lock"
 # Everything a run writes into its folder (plots.plot_run writes FIGURE_FILES; a test checks the list).
@@ -185,6 +185,14 @@ class FolderLock:
     def __exit__(self, *exc) -> bool:
         self.release()
         return False
+
+
+def write_text_whole(path: Path, text: str) -> None:
+    """Write ``path`` so that it is whole whenever it exists: the text goes to ``NAME.part`` beside it, renamed
+    over it once written (a write that fails leaves the previous file as it was)."""
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _read_holder(path: Path) -> str:

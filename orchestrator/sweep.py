@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from .extras import need
-from .runfolder import LOCK_NAME, FolderLock, RunFolderError, check_out_dir
+from .runfolder import LOCK_NAME, FolderLock, RunFolderError, check_out_dir, write_text_whole
 from .scenario import (NAME_MAX, ScenarioError, agent_list_index, dumps_toml, is_agent_list, load_scenario, name_problem,
                        resolve, toml_string)
 
@@ -580,8 +580,8 @@ def _write_study_files(out_dir: Path, study: Study) -> None:
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
     for stale in [*(out_dir / "runs").glob(".*.part"), *(out_dir / "runs").glob(".*.old")]:
         shutil.rmtree(stale, ignore_errors=True)
-    _write_text(out_dir / BASE_FILE, dumps_toml(study.base_scenario))
-    _write_text(out_dir / "study.toml", study_text(study))
+    write_text_whole(out_dir / BASE_FILE, dumps_toml(study.base_scenario))
+    write_text_whole(out_dir / "study.toml", study_text(study))
 
 
 class _StopSignals:
@@ -696,7 +696,7 @@ def _run_study_in(study: Study, out_dir: Path, result: StudyResult, signals: _St
         if started:
             rows = study_rows(study, out_dir, errors)
             result.failed_in_study = sum(r["status"] != "completed" for r in rows)
-            _write_text(out_dir / "study.csv", _csv_text(study, rows))
+            write_text_whole(out_dir / "study.csv", _csv_text(study, rows))
             from .engines import write_engine_table
 
             write_engine_table(study, out_dir)  # a study over plants: engines.csv, each run against PyBullet's
@@ -928,12 +928,6 @@ def _cell(v) -> str:
     if isinstance(v, (list, dict)):
         return json.dumps(v)
     return str(v)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------ figures

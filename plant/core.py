@@ -134,13 +134,9 @@ def load_mujoco() -> tuple[tuple | None, str]:
     if lib.plantcore_abi() != ABI:
         return None, "a build of another plantcore.c"
     mj = ctypes.CDLL(str(path))  # the loaded library (dlopen of a loaded path returns it)
-    names = _names(lib, "plantcore_mj_names")
-    addresses = (ctypes.c_void_p * len(names))()
-    for i, fn in enumerate(names):
-        try:
-            addresses[i] = ctypes.cast(getattr(mj, fn), ctypes.c_void_p).value
-        except AttributeError:
-            return None, f"{path.name} does not export {fn}"
+    addresses, missing = _addresses(mj, _names(lib, "plantcore_mj_names"))
+    if addresses is None:
+        return None, f"{path.name} does not export {missing}"
     mj.mj_version.restype = ctypes.c_int
     if mj.mj_version() != mujoco.mj_version():
         return None, f"{path.name} is MuJoCo {mj.mj_version()}, the bindings' {mujoco.mj_version()}"
@@ -165,6 +161,18 @@ def mujoco_path(contact) -> tuple[bool, str]:
     return True, why
 
 
+def _addresses(library: ctypes.CDLL, names: list[str]) -> tuple[ctypes.Array | None, str]:
+    """The addresses of ``names`` in a loaded library, in order, for plantcore_bind*: (them, "") or (None, the
+    first name it does not export)."""
+    addresses = (ctypes.c_void_p * len(names))()
+    for i, name in enumerate(names):
+        try:
+            addresses[i] = ctypes.cast(getattr(library, name), ctypes.c_void_p).value
+        except AttributeError:
+            return None, name
+    return addresses, ""
+
+
 def _codes(lib: ctypes.CDLL) -> tuple[dict, dict]:
     """The library's law and vehicle codes by name."""
     laws = {name: i for i, name in enumerate(_names(lib, "plantcore_law_names"))}
@@ -184,13 +192,9 @@ def bind(lib: ctypes.CDLL) -> tuple[tuple | None, str]:
     except ValueError as exc:
         return None, str(exc)
     module = ctypes.CDLL(pybullet.__file__)  # the loaded module (dlopen of a loaded path returns it)
-    names = _names(lib, "plantcore_b3_names")
-    addresses = (ctypes.c_void_p * len(names))()
-    for i, name in enumerate(names):
-        try:
-            addresses[i] = ctypes.cast(getattr(module, name), ctypes.c_void_p).value
-        except AttributeError:
-            return None, f"pybullet does not export {name}"
+    addresses, missing = _addresses(module, _names(lib, "plantcore_b3_names"))
+    if addresses is None:
+        return None, f"pybullet does not export {missing}"
     if lib.plantcore_bind(addresses) != 0:
         return None, "the Bullet functions could not be bound"
     _signatures(lib, params)
