@@ -62,6 +62,8 @@ def _metadata_version(name: str) -> str | None:
         return importlib.metadata.version(name)
     except importlib.metadata.PackageNotFoundError:
         return None
+    except KeyError:  # no Version field, as read by the importlib_metadata backport's finder, which joins
+        return None   # sys.meta_path once any module of the process imports it (the stdlib's gives None)
 
 
 @pytest.fixture
@@ -77,7 +79,10 @@ def fresh_versions():
     clear()
 
 
-def test_versions_are_importlib_metadata_s(tmp_path, monkeypatch, fresh_versions):
+@pytest.mark.parametrize("backport", [False, True], ids=["as-the-process-is", "with-importlib_metadata"])
+def test_versions_are_importlib_metadata_s(tmp_path, monkeypatch, fresh_versions, backport):
+    if backport:  # importing the backport (a dependency may) puts its finder first for every distribution lookup
+        pytest.importorskip("importlib_metadata")
     names = ["numpy", "pybullet", "fmpy", "pythonfmu", "coopcl", "tomli-w", "tomli_w", "PyBullet", "attrs",
              "no-such-distribution-here"]
     site = tmp_path / "site"
